@@ -1,0 +1,1 @@
+"""Pure numpy core: no ROS import anywhere below this package."""
