@@ -1,0 +1,33 @@
+# Parameters of estimator_node (and of `msg_tools estimate --params`, which reads this same file).
+# Every name, meaning and range is declared once in kinematic_estimator/core/config.py.
+#   ros2 run kinematic_estimator estimator_node --ros-args --params-file config/estimator.yaml
+estimator_node:
+  ros__parameters:
+    # Geometry (paper Fig. 3). The base frame is the right arm's frame.
+    arm_radius: 0.06                # r_a, both arms (m)
+    left_arm_offset: [-0.6, 0.0]    # (x_rl, y_rl): left arm centre in the base frame (m)
+    link_lengths: [0.9, 0.8]        # (a1, a2) (m)
+    input_mode: angle               # angle: JointState contact angles; point: PointStamped contact points
+    base_frame_id: base
+    # Pairing of the right and left streams (message_filters ApproximateTime semantics).
+    sync:
+      queue_size: 20
+      slop_s: 0.002                 # strict: |stamp_right - stamp_left| < slop
+    # Differentiation of the contact angles (Kalman filter on an integrator chain).
+    filter:
+      model: constant_jerk          # or constant_acceleration
+      noise_rad: 0.001              # tactile angle noise, standard deviation (rad)
+      estimate_noise: false         # true: estimate noise_rad from the data
+      bandwidth_hz: 6.0             # motion bandwidth (Hz): sets the process noise
+      fixed_lag_s: 0.0              # > 0: smoothed outputs for t - fixed_lag_s
+      gap_s: 0.1                    # longer gaps restart the filters
+      use_measured_rate: true       # fuse JointState.velocity[0] when present
+      rate_noise_rad_s: 0.01
+      warmup_s: 0.2                 # rates withheld this long after a filter restart
+    arms:
+      offset_noise_m: 0.0001        # noise of arms/left_offset (m)
+    singularity_threshold: 0.05     # min |sin(theta1 - theta2)| to solve eq. 11
+    time_jump_threshold_s: 0.5      # an input this much older than the newest resets the filters
+    stale_timeout_s: 0.5            # an input silent this long is STALE in /diagnostics
+    diagnostics_period_s: 1.0
+    publish_markers: true

@@ -1,0 +1,292 @@
+"""ROS messages <-> the core's numbers. No node, no rclpy context: only message classes.
+
+The output messages are built here once, so the node, ``msg_tools estimate`` and the synthetic
+ground truth publish exactly the same layout:
+
+* ``object/configuration`` (trajectory_msgs/JointTrajectory): :data:`JOINT_NAMES`, one point with
+  positions, velocities and accelerations (SI units; d1, d2 from the sliding reference;
+  q3 = theta2 - theta1).
+* ``object/passive_joint`` (trajectory_msgs/MultiDOFJointTrajectory): p3 with frame 3 attached to
+  link 1 (yaw theta1 + pi/2), its velocity and acceleration (angular z: theta1', theta1'').
+* ``object/markers`` (visualization_msgs/MarkerArray): the arms, both links at full length, the
+  contacts and the joint, as in the paper's Fig. 4d.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+from builtin_interfaces.msg import Duration, Time
+from geometry_msgs.msg import Point, PointStamped, Quaternion, Transform, Twist, Vector3
+from sensor_msgs.msg import JointState
+from std_msgs.msg import ColorRGBA, Header
+from trajectory_msgs.msg import (
+    JointTrajectory,
+    JointTrajectoryPoint,
+    MultiDOFJointTrajectory,
+    MultiDOFJointTrajectoryPoint,
+)
+from visualization_msgs.msg import Marker, MarkerArray
+
+from kinematic_estimator.core.kinematics import ArmGeometry, KinematicsSolution
+from kinematic_estimator.core.pipeline import ObjectEstimate
+
+__all__ = [
+    "CONFIGURATION_TOPIC",
+    "JOINT_NAMES",
+    "MARKERS_TOPIC",
+    "PASSIVE_JOINT_NAME",
+    "PASSIVE_JOINT_TOPIC",
+    "EstimateMessages",
+    "InvalidMessageError",
+    "configuration_message",
+    "contact_point_to_angle",
+    "joint_state_to_angle",
+    "marker_array",
+    "ns_to_stamp",
+    "passive_joint_message",
+    "stamp_to_ns",
+]
+
+CONFIGURATION_TOPIC = "object/configuration"
+PASSIVE_JOINT_TOPIC = "object/passive_joint"
+MARKERS_TOPIC = "object/markers"
+_MARKER_PERIOD_NS = 33_000_000  # markers are for eyes: ~30 Hz of stamp time, whatever the input rate
+
+#: joint_names of object/configuration, in this order.
+JOINT_NAMES = ("theta1", "theta2", "l1", "l2", "d1", "d2", "q3")
+PASSIVE_JOINT_NAME = "passive_joint"
+
+
+class InvalidMessageError(ValueError):
+    """A message that carries no usable measurement; ``reason`` is a short counter key."""
+
+    def __init__(self, reason: str, detail: str) -> None:
+        super().__init__(detail)
+        self.reason = reason
+
+
+def stamp_to_ns(stamp: Time) -> int:
+    """builtin_interfaces/Time -> integer nanoseconds."""
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+def ns_to_stamp(stamp_ns: int) -> Time:
+    """Integer nanoseconds (>= 0) -> builtin_interfaces/Time."""
+    sec, nanosec = divmod(int(stamp_ns), 1_000_000_000)
+    return Time(sec=sec, nanosec=nanosec)
+
+
+def joint_state_to_angle(msg: JointState) -> tuple[int, float, float | None]:
+    """(stamp_ns, contact angle rad, measured rolling rate rad/s or None) from a tactile JointState.
+
+    Raises:
+        InvalidMessageError: no position, or a zero stamp (an unset header carries no time).
+    """
+    stamp_ns = _checked_stamp(msg.header)
+    if len(msg.position) == 0:
+        raise InvalidMessageError("empty_position", "JointState.position is empty: no contact angle")
+    rate = float(msg.velocity[0]) if len(msg.velocity) > 0 else None
+    return stamp_ns, float(msg.position[0]), rate
+
+
+def contact_point_to_angle(msg: PointStamped, min_radius_m: float) -> tuple[int, float]:
+    """(stamp_ns, theta = atan2(y, x)) from a contact point in its arm's frame.
+
+    Raises:
+        InvalidMessageError: a zero stamp, or a point closer than ``min_radius_m`` to the arm's
+            centre (its direction, and so the angle, is undefined there).
+    """
+    stamp_ns = _checked_stamp(msg.header)
+    x, y = msg.point.x, msg.point.y
+    if not (math.isfinite(x) and math.isfinite(y)):
+        return stamp_ns, math.nan
+    if math.hypot(x, y) < min_radius_m:
+        raise InvalidMessageError(
+            "point_at_centre", f"contact point ({x:.3g}, {y:.3g}) is at the arm's centre: no angle"
+        )
+    return stamp_ns, math.atan2(y, x)
+
+
+def _checked_stamp(header: Header) -> int:
+    stamp_ns = stamp_to_ns(header.stamp)
+    if stamp_ns == 0:
+        raise InvalidMessageError("zero_stamp", "header.stamp is zero: the measurement time is unknown")
+    return stamp_ns
+
+
+def configuration_message(
+    stamp_ns: int,
+    frame_id: str,
+    theta: np.ndarray,
+    theta_rate: np.ndarray,
+    theta_accel: np.ndarray,
+    solution: KinematicsSolution,
+    with_rates: bool = True,
+) -> JointTrajectory:
+    """object/configuration for one sample (arrays of shape (2,)).
+
+    ``with_rates=False`` (a filter still warming up) leaves velocities and accelerations empty,
+    which JointTrajectoryPoint defines as 'not specified'.
+    """
+    point = JointTrajectoryPoint(
+        positions=_joint_values(theta, solution.l, solution.d),
+        time_from_start=Duration(),
+    )
+    if with_rates:
+        point.velocities = _joint_values(theta_rate, solution.l_rate, solution.d_rate)
+        point.accelerations = _joint_values(theta_accel, solution.l_accel, solution.d_accel)
+    return JointTrajectory(
+        header=Header(stamp=ns_to_stamp(stamp_ns), frame_id=frame_id),
+        joint_names=list(JOINT_NAMES),
+        points=[point],
+    )
+
+
+def _joint_values(theta: np.ndarray, l: np.ndarray, d: np.ndarray) -> list[float]:
+    """[theta1, theta2, l1, l2, d1, d2, q3] (or their derivatives: q3's is theta2 - theta1 too)."""
+    return [float(v) for v in (theta[0], theta[1], l[0], l[1], d[0], d[1], theta[1] - theta[0])]
+
+
+def passive_joint_message(
+    stamp_ns: int,
+    frame_id: str,
+    theta: np.ndarray,
+    theta_rate: np.ndarray,
+    theta_accel: np.ndarray,
+    solution: KinematicsSolution,
+    with_rates: bool = True,
+) -> MultiDOFJointTrajectory:
+    """object/passive_joint for one sample: p3 (eq. 7), p3' (eq. 14), p3'' (eq. 17)."""
+    yaw = float(theta[0]) + math.pi / 2.0
+    point = MultiDOFJointTrajectoryPoint(
+        transforms=[
+            Transform(
+                translation=Vector3(x=float(solution.p3[0]), y=float(solution.p3[1]), z=0.0),
+                rotation=Quaternion(z=math.sin(yaw / 2.0), w=math.cos(yaw / 2.0)),
+            )
+        ],
+        time_from_start=Duration(),
+    )
+    if with_rates:
+        point.velocities = [_twist(solution.p3_rate, float(theta_rate[0]))]
+        point.accelerations = [_twist(solution.p3_accel, float(theta_accel[0]))]
+    return MultiDOFJointTrajectory(
+        header=Header(stamp=ns_to_stamp(stamp_ns), frame_id=frame_id),
+        joint_names=[PASSIVE_JOINT_NAME],
+        points=[point],
+    )
+
+
+def _twist(linear_xy: np.ndarray, angular_z: float) -> Twist:
+    return Twist(
+        linear=Vector3(x=float(linear_xy[0]), y=float(linear_xy[1]), z=0.0),
+        angular=Vector3(z=angular_z),
+    )
+
+
+def marker_array(
+    stamp_ns: int,
+    frame_id: str,
+    theta: np.ndarray,
+    solution: KinematicsSolution,
+    geometry: ArmGeometry,
+    left_arm_offset_m: Sequence[float],
+) -> MarkerArray:
+    """object/markers: arms (cylinders), links drawn to full length a_i, contacts, joint (Fig. 4d).
+
+    Each link runs from the joint p3 back through its contact point s_i to its free end, a_i from
+    the joint along the link's direction.
+    """
+    header = Header(stamp=ns_to_stamp(stamp_ns), frame_id=frame_id)
+    r = geometry.arm_radius_m
+    p3 = np.asarray(solution.p3, dtype=float)
+    s, c = np.sin(theta), np.cos(theta)
+    towards_joint = (np.array([-s[0], c[0]]), np.array([s[1], -c[1]]))  # unit vectors s_i -> p3
+    centres = (np.zeros(2), np.asarray(left_arm_offset_m, dtype=float))
+    contacts = [centres[i] + r * np.array([c[i], s[i]]) for i in range(2)]
+    markers = [_arm_marker(header, i, centres[i], r) for i in range(2)] + [
+        _line_marker(header, 2 + i, p3, p3 - geometry.link_lengths_m[i] * towards_joint[i], _LINK_COLOURS[i])
+        for i in range(2)
+    ]
+    markers.append(_points_marker(header, 4, "contacts", contacts, 0.03, ColorRGBA(r=1.0, g=0.8, b=0.0, a=1.0)))
+    markers.append(_points_marker(header, 5, "joint", [p3], 0.04, ColorRGBA(r=1.0, g=0.2, b=0.2, a=1.0)))
+    return MarkerArray(markers=markers)
+
+
+_LINK_COLOURS = (ColorRGBA(r=0.1, g=0.4, b=1.0, a=1.0), ColorRGBA(r=0.1, g=0.8, b=0.3, a=1.0))
+
+
+def _arm_marker(header: Header, marker_id: int, centre: np.ndarray, radius_m: float) -> Marker:
+    marker = Marker(header=header, ns="arms", id=marker_id, type=Marker.CYLINDER, action=Marker.ADD)
+    marker.pose.position = Point(x=float(centre[0]), y=float(centre[1]), z=0.0)
+    marker.pose.orientation.w = 1.0
+    marker.scale = Vector3(x=2.0 * radius_m, y=2.0 * radius_m, z=0.02)
+    marker.color = ColorRGBA(r=0.6, g=0.6, b=0.6, a=0.8)
+    return marker
+
+
+def _line_marker(header: Header, marker_id: int, start: np.ndarray, end: np.ndarray, colour: ColorRGBA) -> Marker:
+    marker = Marker(header=header, ns="links", id=marker_id, type=Marker.LINE_STRIP, action=Marker.ADD)
+    marker.pose.orientation.w = 1.0
+    marker.points = [Point(x=float(p[0]), y=float(p[1]), z=0.0) for p in (start, end)]
+    marker.scale.x = 0.02
+    marker.color = colour
+    return marker
+
+
+def _points_marker(
+    header: Header, marker_id: int, ns: str, points: Sequence[np.ndarray], size_m: float, colour: ColorRGBA
+) -> Marker:
+    marker = Marker(header=header, ns=ns, id=marker_id, type=Marker.SPHERE_LIST, action=Marker.ADD)
+    marker.pose.orientation.w = 1.0
+    marker.points = [Point(x=float(p[0]), y=float(p[1]), z=0.0) for p in points]
+    marker.scale = Vector3(x=size_m, y=size_m, z=size_m)
+    marker.color = colour
+    return marker
+
+
+class EstimateMessages:
+    """The messages one estimate turns into, exactly as the node publishes them.
+
+    Shared by ``estimator_node`` and ``msg_tools estimate``, so a bag processed offline holds the
+    same messages the node would have published: none for an unusable estimate, positions only
+    while a filter warms up, markers at most every 33 ms of stamp time.
+    """
+
+    def __init__(self, frame_id: str, geometry: ArmGeometry, publish_markers: bool) -> None:
+        self.frame_id, self.geometry, self.publish_markers = frame_id, geometry, publish_markers
+        self._last_marker_ns: int | None = None
+
+    def build(self, estimate: ObjectEstimate) -> list[tuple[str, object]]:
+        """(relative topic, message) pairs for one estimate; empty when it is unusable."""
+        if not estimate.usable:
+            return []
+        sample, solution = estimate.sample, estimate.solution
+        args = (
+            estimate.stamp_ns,
+            self.frame_id,
+            sample.theta,
+            sample.theta_rate,
+            sample.theta_accel,
+            solution,
+        )
+        with_rates = not sample.warming_up
+        out: list[tuple[str, object]] = [
+            (CONFIGURATION_TOPIC, configuration_message(*args, with_rates=with_rates)),
+            (PASSIVE_JOINT_TOPIC, passive_joint_message(*args, with_rates=with_rates)),
+        ]
+        last = self._last_marker_ns
+        if self.publish_markers and (last is None or estimate.stamp_ns - last >= _MARKER_PERIOD_NS):
+            self._last_marker_ns = estimate.stamp_ns
+            out.append(
+                (
+                    MARKERS_TOPIC,
+                    marker_array(
+                        estimate.stamp_ns, self.frame_id, sample.theta, solution, self.geometry, sample.offset
+                    ),
+                )
+            )
+        return out

@@ -1,0 +1,296 @@
+"""The estimator's parameters: one table, used by the ROS node and by the offline tools alike.
+
+:data:`PARAMETERS` is the single source of truth: the node declares each entry once as a ROS
+parameter (with its description and range as a ``ParameterDescriptor``), and
+:func:`load_parameter_file` validates a ``config/estimator.yaml``-style file against the same
+entries, so online (``estimator_node``) and offline (``msg_tools estimate``) runs are configured
+identically. :func:`estimator_config` turns validated values into the typed
+:class:`EstimatorConfig` the pipeline consumes.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from kinematic_estimator.core.differentiation import MODELS, FilterConfig
+from kinematic_estimator.core.kinematics import ArmGeometry
+
+__all__ = [
+    "INPUT_MODES",
+    "PARAMETERS",
+    "EstimatorConfig",
+    "ParameterFileError",
+    "ParameterSpec",
+    "check_parameter",
+    "default_values",
+    "estimator_config",
+    "load_parameter_file",
+]
+
+INPUT_MODES = ("angle", "point")
+
+
+@dataclass(frozen=True)
+class ParameterSpec:
+    """One parameter: name, default, meaning, and the values it accepts.
+
+    ``low``/``high`` bound a number (or every element of a number list); ``choices`` lists the
+    accepted strings; ``length`` fixes a list's length; ``dynamic`` says whether it may change at
+    run time (otherwise it is read-only once the node runs).
+    """
+
+    name: str
+    default: Any
+    description: str
+    low: float | None = None
+    high: float | None = None
+    choices: tuple[str, ...] = ()
+    length: int | None = None
+    dynamic: bool = True
+
+    @property
+    def kind(self) -> type:
+        """The Python type of the value: bool, int, float, str, or list (of floats)."""
+        return type(self.default)
+
+
+PARAMETERS: tuple[ParameterSpec, ...] = (
+    ParameterSpec("arm_radius", 0.06, "Radius r_a of both arms' cross sections (m).", 1e-4, 10.0),
+    ParameterSpec(
+        "left_arm_offset",
+        [-0.6, 0.0],
+        "Left arm centre (x_rl, y_rl) in the base (right-arm) frame (m), used while no "
+        "arms/left_offset message has been received.",
+        -100.0,
+        100.0,
+        length=2,
+    ),
+    ParameterSpec(
+        "link_lengths", [0.9, 0.8], "Total lengths (a1, a2) of link 1 and link 2 (m).", 1e-3, 100.0, length=2
+    ),
+    ParameterSpec(
+        "input_mode",
+        "angle",
+        "'angle': tactile/<side>/contact_angle (sensor_msgs/JointState); 'point': "
+        "tactile/<side>/contact_point (geometry_msgs/PointStamped, theta = atan2(y, x)).",
+        choices=INPUT_MODES,
+        dynamic=False,
+    ),
+    ParameterSpec("base_frame_id", "base", "frame_id of the outputs: the right arm's frame.", dynamic=False),
+    ParameterSpec("sync.queue_size", 20, "Per-input queue of the approximate-time pairing.", 1, 10000),
+    ParameterSpec("sync.slop_s", 0.002, "Largest stamp difference (s) of a right/left pair (strict).", 0.0, 1.0),
+    ParameterSpec("filter.model", "constant_jerk", "Integrator-chain model of each contact angle.", choices=MODELS),
+    ParameterSpec("filter.noise_rad", 1e-3, "Contact-angle measurement noise, standard deviation (rad).", 1e-7, 1.0),
+    ParameterSpec("filter.estimate_noise", False, "Estimate filter.noise_rad online from the measurements instead."),
+    ParameterSpec(
+        "filter.bandwidth_hz",
+        FilterConfig().bandwidth_hz,
+        "Bandwidth of the object's motion (Hz): sets the filter's process noise.",
+        1e-3,
+        500.0,
+    ),
+    ParameterSpec(
+        "filter.fixed_lag_s",
+        0.0,
+        "Fixed-lag smoothing delay (s): outputs are for time t - delay, smoothed with the samples since.",
+        0.0,
+        1.0,
+    ),
+    ParameterSpec("filter.gap_s", 0.1, "A gap between samples longer than this (s) restarts the filters.", 1e-4, 60.0),
+    ParameterSpec(
+        "filter.use_measured_rate",
+        True,
+        "Fuse JointState.velocity[0], when present, as a measured rolling rate.",
+    ),
+    ParameterSpec("filter.rate_noise_rad_s", 1e-2, "Noise of a measured rolling rate (rad/s).", 1e-7, 100.0),
+    ParameterSpec(
+        "filter.warmup_s",
+        0.2,
+        "After a filter (re)start, rates and accelerations are withheld for this long (s).",
+        0.0,
+        10.0,
+    ),
+    ParameterSpec("arms.offset_noise_m", 1e-4, "Noise of a measured left-arm offset (m).", 1e-8, 1.0),
+    ParameterSpec(
+        "singularity_threshold",
+        0.05,
+        "Smallest |sin(theta1 - theta2)| for which eq. 11 is solved; below it no configuration is published.",
+        1e-9,
+        1.0,
+    ),
+    ParameterSpec(
+        "time_jump_threshold_s",
+        0.5,
+        "An input stamp this much (s) older than the newest one is a time jump backwards: filters reset.",
+        1e-3,
+        3600.0,
+    ),
+    ParameterSpec("stale_timeout_s", 0.5, "An input silent for this long (s) is stale.", 1e-3, 3600.0),
+    ParameterSpec("diagnostics_period_s", 1.0, "Period of /diagnostics (s).", 0.05, 1.0),
+    ParameterSpec("publish_markers", True, "Publish object/markers (visualization_msgs/MarkerArray)."),
+)
+
+_SPECS = {spec.name: spec for spec in PARAMETERS}
+
+
+class ParameterFileError(ValueError):
+    """A parameter file or value that cannot be used; the message says which and why."""
+
+
+def default_values() -> dict[str, Any]:
+    """Every parameter's default, keyed by name."""
+    return {spec.name: spec.default for spec in PARAMETERS}
+
+
+def check_parameter(name: str, value: Any) -> Any:
+    """Return ``value`` normalised to the parameter's type, or raise ParameterFileError saying why."""
+    spec = _SPECS.get(name)
+    if spec is None:
+        raise ParameterFileError(f"unknown parameter {name!r}; known: {', '.join(sorted(_SPECS))}")
+    value = _coerce(spec, value)
+    numbers = value if isinstance(value, list) else [value] if spec.kind in (int, float) else []
+    for number in numbers:
+        if (
+            not math.isfinite(number)
+            or (spec.low is not None and number < spec.low)
+            or (spec.high is not None and number > spec.high)
+        ):
+            raise ParameterFileError(f"{name} = {value!r} is outside [{spec.low}, {spec.high}]")
+    if spec.choices and value not in spec.choices:
+        raise ParameterFileError(f"{name} = {value!r} is not one of {', '.join(spec.choices)}")
+    return value
+
+
+def _coerce(spec: ParameterSpec, value: Any) -> Any:
+    """Convert YAML/ROS values to the spec's type (ints are accepted for floats), or raise."""
+    kind = spec.kind
+    if kind is list:
+        if not isinstance(value, Sequence) or isinstance(value, str):
+            raise ParameterFileError(f"{spec.name} must be a list of {spec.length} numbers, got {value!r}")
+        if spec.length is not None and len(value) != spec.length:
+            raise ParameterFileError(f"{spec.name} must have {spec.length} elements, got {len(value)}")
+        return [_number(spec.name, v) for v in value]
+    if kind is float:
+        return _number(spec.name, value)
+    if kind is bool and not isinstance(value, bool):
+        raise ParameterFileError(f"{spec.name} must be true or false, got {value!r}")
+    if kind is int and (isinstance(value, bool) or not isinstance(value, int)):
+        raise ParameterFileError(f"{spec.name} must be an integer, got {value!r}")
+    if kind is str and not isinstance(value, str):
+        raise ParameterFileError(f"{spec.name} must be a string, got {value!r}")
+    return value
+
+
+def _number(name: str, value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ParameterFileError(f"{name} must be a number, got {value!r}")
+    return float(value)
+
+
+def load_parameter_file(path: str | Path, node_name: str = "estimator_node") -> dict[str, Any]:
+    """Read a ROS 2 parameter file (``<node>: ros__parameters: ...`` or ``/**:``) and validate it.
+
+    Nested YAML mappings are flattened with dots (``filter: {noise_rad: ..}`` -> ``filter.noise_rad``),
+    as ROS does. Keys for other nodes are ignored; ``use_sim_time`` is accepted and ignored here.
+
+    Returns:
+        Every parameter's value (defaults where the file is silent), keyed by name.
+
+    Raises:
+        ParameterFileError: missing or unreadable file, malformed YAML, unknown name, bad value.
+    """
+    path = Path(path)
+    try:
+        document = yaml.safe_load(path.read_text())
+    except OSError as exc:
+        raise ParameterFileError(f"cannot read parameter file {path}: {exc.strerror}") from exc
+    except yaml.YAMLError as exc:
+        raise ParameterFileError(f"parameter file {path} is not valid YAML: {exc}") from exc
+    values = default_values()
+    for key in (node_name, f"/{node_name}", "/**"):
+        section = document.get(key) if isinstance(document, Mapping) else None
+        if section is None:
+            continue
+        if not isinstance(section, Mapping) or not isinstance(section.get("ros__parameters"), Mapping):
+            raise ParameterFileError(f"{path}: '{key}' must hold a 'ros__parameters' mapping")
+        for name, value in _flatten(section["ros__parameters"]).items():
+            if name != "use_sim_time":
+                try:
+                    values[name] = check_parameter(name, value)
+                except ParameterFileError as exc:
+                    raise ParameterFileError(f"{path}: {exc}") from None
+    return values
+
+
+def _flatten(mapping: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    flat: dict[str, Any] = {}
+    for key, value in mapping.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, Mapping):
+            flat.update(_flatten(value, f"{name}."))
+        else:
+            flat[name] = value
+    return flat
+
+
+@dataclass(frozen=True)
+class EstimatorConfig:
+    """Everything the estimation pipeline needs, typed and validated."""
+
+    geometry: ArmGeometry
+    filter: FilterConfig
+    offset_filter: FilterConfig
+    sync_queue_size: int = 20
+    sync_slop_ns: int = 2_000_000
+    use_measured_rate: bool = True
+    warmup_ns: int = 200_000_000
+    singularity_threshold: float = 0.05
+    time_jump_threshold_ns: int = 500_000_000
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+def estimator_config(values: Mapping[str, Any]) -> EstimatorConfig:
+    """Build the pipeline's configuration from validated parameter values.
+
+    Raises:
+        ValueError: values that are each in range but inconsistent together (e.g. overlapping arms).
+    """
+    full = default_values() | dict(values)
+    filter_config = FilterConfig(
+        model=full["filter.model"],
+        noise_rad=full["filter.noise_rad"],
+        bandwidth_hz=full["filter.bandwidth_hz"],
+        rate_noise_rad_s=full["filter.rate_noise_rad_s"],
+        gap_s=full["filter.gap_s"],
+        fixed_lag_s=full["filter.fixed_lag_s"],
+        estimate_noise=full["filter.estimate_noise"],
+    )
+    offset_filter = FilterConfig(
+        model=full["filter.model"],
+        noise_rad=full["arms.offset_noise_m"],
+        bandwidth_hz=full["filter.bandwidth_hz"],
+        gap_s=full["filter.gap_s"],
+        fixed_lag_s=full["filter.fixed_lag_s"],
+    )
+    return EstimatorConfig(
+        geometry=ArmGeometry(
+            arm_radius_m=full["arm_radius"],
+            left_arm_offset_m=tuple(full["left_arm_offset"]),
+            link_lengths_m=tuple(full["link_lengths"]),
+        ),
+        filter=filter_config,
+        offset_filter=offset_filter,
+        sync_queue_size=full["sync.queue_size"],
+        sync_slop_ns=round(full["sync.slop_s"] * 1e9),
+        use_measured_rate=full["filter.use_measured_rate"],
+        warmup_ns=round(full["filter.warmup_s"] * 1e9),
+        singularity_threshold=full["singularity_threshold"],
+        time_jump_threshold_ns=round(full["time_jump_threshold_s"] * 1e9),
+        extra={k: full[k] for k in ("input_mode", "base_frame_id", "stale_timeout_s", "publish_markers")},
+    )

@@ -1,0 +1,321 @@
+"""The estimation pipeline: contact-angle samples in, object configuration and its rates out.
+
+One implementation, two drivers: ``estimator_node`` feeds it live messages, ``msg_tools estimate``
+feeds it a bag. Per sample it
+
+1. rejects what cannot be used (non-finite values; a stamp far older than the newest is a time
+   jump backwards and resets everything),
+2. pairs the right and left streams by stamp (:mod:`~kinematic_estimator.core.pairing`,
+   message_filters' approximate-time semantics),
+3. updates one :class:`~kinematic_estimator.core.differentiation.AngleFilter` per contact at that
+   contact's own stamp (and two for a measured left-arm offset),
+4. reads both filters at the pair's time -- or, with a fixed lag, at the time of the pair that is
+   ``fixed_lag_s`` older -- and
+5. solves eqs. 7, 11-19 (:func:`~kinematic_estimator.core.kinematics.solve`) on the estimated
+   angles, rates and accelerations. Rates and accelerations of l, p3 and d therefore come from the
+   paper's equations, never from differentiating l numerically.
+
+Step 5 runs on a batch (:meth:`EstimatorPipeline.solve`), so an offline driver can solve thousands
+of samples per numpy call and get the same numbers as the node.
+"""
+
+from __future__ import annotations
+
+import collections
+import enum
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from kinematic_estimator.core import kinematics
+from kinematic_estimator.core.config import EstimatorConfig
+from kinematic_estimator.core.differentiation import AngleFilter, UpdateStatus
+from kinematic_estimator.core.pairing import ApproximateTimePairer, Pair, Side
+
+__all__ = [
+    "EstimatorPipeline",
+    "FilteredSample",
+    "InputEvent",
+    "ObjectEstimate",
+    "Side",
+]
+
+
+class InputEvent(enum.Enum):
+    """What became of one input message (besides being queued for pairing)."""
+
+    QUEUED = "queued"
+    NONFINITE = "nonfinite"
+    DUPLICATE = "duplicate"
+    OUT_OF_ORDER = "out_of_order"
+    LATE = "late"
+    TIME_JUMP = "time_jump"
+
+
+@dataclass(frozen=True)
+class FilteredSample:
+    """Both contacts' filtered state at one output time; arrays of shape (2,).
+
+    ``warming_up`` is true while either filter has run less than the warm-up time since its
+    (re)start: its angle is good, its rate and acceleration not yet.
+    """
+
+    stamp_ns: int
+    theta: NDArray[np.float64]
+    theta_rate: NDArray[np.float64]
+    theta_accel: NDArray[np.float64]
+    offset: NDArray[np.float64]
+    offset_rate: NDArray[np.float64]
+    offset_accel: NDArray[np.float64]
+    warming_up: bool
+
+
+@dataclass(frozen=True)
+class ObjectEstimate:
+    """One output sample: the filtered angles and everything eqs. 7, 11-19 give from them."""
+
+    sample: FilteredSample
+    solution: kinematics.KinematicsSolution
+
+    @property
+    def stamp_ns(self) -> int:
+        """The measurement time this estimate is for (ns)."""
+        return self.sample.stamp_ns
+
+    @property
+    def usable(self) -> bool:
+        """False when no configuration number may be published (singular, non-finite, l < 0)."""
+        return int(self.solution.flags) & int(kinematics.Validity.unusable()) == 0
+
+
+@dataclass
+class PipelineCounters:
+    """Running totals for diagnostics; every input is accounted for in exactly one place."""
+
+    received: list[int] = field(default_factory=lambda: [0, 0])
+    rejected: collections.Counter[str] = field(default_factory=collections.Counter)
+    time_jumps: int = 0
+    filter_restarts: int = 0
+    estimates: int = 0
+    flagged: collections.Counter[str] = field(default_factory=collections.Counter)
+    dropped_on_reset: int = 0
+
+
+class EstimatorPipeline:
+    """Stateful driver from stamped contact angles to :class:`ObjectEstimate` s."""
+
+    def __init__(self, config: EstimatorConfig) -> None:
+        self.counters = PipelineCounters()
+        self.reconfigure(config)
+
+    def reconfigure(self, config: EstimatorConfig) -> None:
+        """Apply a new configuration; the filters, pairing and sliding reference restart."""
+        self.config = config
+        self._pairer: ApproximateTimePairer[tuple[float, float | None]] = ApproximateTimePairer(
+            config.sync_queue_size, config.sync_slop_ns
+        )
+        self.reset()
+
+    # -- state -----------------------------------------------------------------------------
+    def reset(self) -> None:
+        """Restart the filters, the pairing queues and the sliding reference (counters are kept)."""
+        self._pairer.reset()
+        self._filters = [AngleFilter(self.config.filter), AngleFilter(self.config.filter)]
+        self._offset_filters = [
+            AngleFilter(self.config.offset_filter),
+            AngleFilter(self.config.offset_filter),
+        ]
+        self._live_offset = False
+        self._newest_ns: int | None = None
+        self._filter_start_ns: list[int | None] = [None, None]
+        self._pending_ns: collections.deque[int] = collections.deque()
+        self._reference: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
+
+    @property
+    def pairing_counters(self) -> dict[str, int]:
+        """The pairing stage's counters (received, paired, unpaired, duplicate, ...)."""
+        return self._pairer.counters.as_dict()
+
+    @property
+    def filters(self) -> tuple[AngleFilter, AngleFilter]:
+        """The right and left contact-angle filters (read-only use: diagnostics)."""
+        return self._filters[0], self._filters[1]
+
+    @property
+    def uses_live_offset(self) -> bool:
+        """True once an arms/left_offset sample has been received (since the last reset)."""
+        return self._live_offset
+
+    @property
+    def sliding_reference(self) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
+        """(theta_ref, l_ref) of eq. 12, or None before the first usable sample."""
+        return self._reference
+
+    # -- inputs ----------------------------------------------------------------------------
+    def add_angle(
+        self, side: Side, stamp_ns: int, angle_rad: float, rate_rad_s: float | None = None
+    ) -> tuple[InputEvent, list[FilteredSample]]:
+        """Feed one contact-angle measurement; returns what became of it and the samples now due.
+
+        Call :meth:`solve` on the returned samples (possibly with others) to get estimates.
+        """
+        self.counters.received[side] += 1
+        if not np.isfinite(angle_rad) or (rate_rad_s is not None and not np.isfinite(rate_rad_s)):
+            return self._reject(InputEvent.NONFINITE), []
+        if not self.config.use_measured_rate:
+            rate_rad_s = None
+        if self._is_time_jump(stamp_ns):
+            self.counters.time_jumps += 1
+            self.counters.dropped_on_reset += len(self._pending_ns)
+            self.reset()
+            event = InputEvent.TIME_JUMP
+        else:
+            event = InputEvent.QUEUED
+        pairs, reason = self._pairer.add(side, stamp_ns, (angle_rad, rate_rad_s))
+        if reason is not None:
+            return self._reject(InputEvent(reason)), []
+        self._newest_ns = stamp_ns if self._newest_ns is None else max(self._newest_ns, stamp_ns)
+        samples: list[FilteredSample] = []
+        for pair in pairs:
+            samples.extend(self._on_pair(pair))
+        return event, samples
+
+    def add_arm_offset(self, stamp_ns: int, x_m: float, y_m: float) -> InputEvent:
+        """Feed one measured left-arm offset (x_rl, y_rl) in the base frame (m)."""
+        if not (np.isfinite(x_m) and np.isfinite(y_m)):
+            return self._reject(InputEvent.NONFINITE)
+        statuses = [f.update(stamp_ns, v) for f, v in zip(self._offset_filters, (x_m, y_m), strict=True)]
+        if statuses[0] is UpdateStatus.REJECTED_DUPLICATE:
+            return self._reject(InputEvent.DUPLICATE)
+        if statuses[0] is UpdateStatus.REJECTED_OUT_OF_ORDER:
+            return self._reject(InputEvent.OUT_OF_ORDER)
+        self._live_offset = True
+        return InputEvent.QUEUED
+
+    def flush(self) -> list[FilteredSample]:
+        """Emit the samples still held back by the fixed lag (end of a bag), smoothed as far as possible."""
+        samples = [s for s in (self._sample_at(t) for t in self._pending_ns) if s is not None]
+        self._pending_ns.clear()
+        return samples
+
+    # -- outputs ---------------------------------------------------------------------------
+    def solve(self, samples: Sequence[FilteredSample]) -> list[ObjectEstimate]:
+        """Eqs. 7, 11-19 for a batch of filtered samples (one numpy pass), with the sliding reference.
+
+        The sliding reference (eq. 12) is the first usable sample since the last reset.
+        """
+        if not samples:
+            return []
+        stacked = {name: np.stack([getattr(s, name) for s in samples]) for name in _ARRAY_FIELDS}
+        theta_ref, l_ref = self._reference if self._reference is not None else (stacked["theta"], stacked["theta"])
+        solution = kinematics.solve(
+            stacked["theta"],
+            stacked["theta_rate"],
+            stacked["theta_accel"],
+            self.config.geometry,
+            theta_ref,
+            l_ref,
+            self.config.singularity_threshold,
+            left_arm_offset_m=stacked["offset"],
+            left_arm_offset_rate=stacked["offset_rate"],
+            left_arm_offset_accel=stacked["offset_accel"],
+        )
+        if self._reference is None:
+            solution = self._take_reference(stacked["theta"], solution)
+        estimates = [ObjectEstimate(s, _row(solution, i)) for i, s in enumerate(samples)]
+        self._count(estimates)
+        return estimates
+
+    # -- internals -------------------------------------------------------------------------
+    def _reject(self, event: InputEvent) -> InputEvent:
+        self.counters.rejected[event.value] += 1
+        return event
+
+    def _is_time_jump(self, stamp_ns: int) -> bool:
+        newest = self._newest_ns
+        return newest is not None and stamp_ns < newest - self.config.time_jump_threshold_ns
+
+    def _on_pair(self, pair: Pair[tuple[float, float | None]]) -> list[FilteredSample]:
+        samples: list[FilteredSample] = []
+        if self._is_gap(pair.stamp_ns):
+            samples.extend(self.flush())  # the lagged samples must go out before the filters restart
+        measurements = sorted(
+            ((pair.right_stamp_ns, Side.RIGHT, pair.right), (pair.left_stamp_ns, Side.LEFT, pair.left))
+        )
+        for stamp_ns, side, (angle, rate) in measurements:
+            status = self._filters[side].update(stamp_ns, angle, rate)
+            if status is UpdateStatus.REINITIALISED:
+                self._filter_start_ns[side] = stamp_ns
+                self.counters.filter_restarts += 1
+        self._pending_ns.append(pair.stamp_ns)
+        lag_ns = round(self.config.filter.fixed_lag_s * 1e9)
+        while self._pending_ns and self._pending_ns[0] <= pair.stamp_ns - lag_ns:
+            sample = self._sample_at(self._pending_ns.popleft())
+            if sample is not None:
+                samples.append(sample)
+        return samples
+
+    def _is_gap(self, stamp_ns: int) -> bool:
+        last = self._filters[0].last_stamp_ns
+        return last is not None and stamp_ns - last > self.config.filter.gap_s * 1e9
+
+    def _sample_at(self, stamp_ns: int) -> FilteredSample | None:
+        states = [f.state_at(stamp_ns) for f in self._filters]
+        if states[0] is None or states[1] is None:
+            self.counters.dropped_on_reset += 1
+            return None
+        offset = self._offset_at(stamp_ns)
+        warming = any(start is None or stamp_ns - start < self.config.warmup_ns for start in self._filter_start_ns)
+        return FilteredSample(
+            stamp_ns=stamp_ns,
+            theta=np.array([states[0][0], states[1][0]]),
+            theta_rate=np.array([states[0][1], states[1][1]]),
+            theta_accel=np.array([states[0][2], states[1][2]]),
+            offset=offset[0],
+            offset_rate=offset[1],
+            offset_accel=offset[2],
+            warming_up=warming,
+        )
+
+    def _offset_at(self, stamp_ns: int) -> NDArray[np.float64]:
+        """(offset, rate, accel) rows, shape (3, 2): measured when live, else the fixed parameter."""
+        if self._live_offset:
+            states = [f.state_at(stamp_ns) for f in self._offset_filters]
+            if states[0] is not None and states[1] is not None:
+                return np.stack(states, axis=-1)
+            return np.full((3, 2), np.nan)  # the offset is live but unknown here: nothing valid comes out
+        fixed = np.zeros((3, 2))
+        fixed[0] = self.config.geometry.left_arm_offset_m
+        return fixed
+
+    def _take_reference(
+        self, theta: NDArray[np.float64], solution: kinematics.KinematicsSolution
+    ) -> kinematics.KinematicsSolution:
+        usable = (solution.flags & int(kinematics.Validity.unusable())) == 0
+        if not np.any(usable):
+            return solution
+        first = int(np.argmax(usable))
+        self._reference = (theta[first].copy(), solution.l[first].copy())
+        d = kinematics.sliding_displacement(theta, solution.l, *self._reference, self.config.geometry.arm_radius_m)
+        return _replace(solution, d=d)
+
+    def _count(self, estimates: Sequence[ObjectEstimate]) -> None:
+        self.counters.estimates += len(estimates)
+        for estimate in estimates:
+            flags = kinematics.Validity(int(estimate.solution.flags))
+            for flag in kinematics.Validity:
+                if flag and flag in flags:
+                    self.counters.flagged[flag.name.lower()] += 1
+
+
+_ARRAY_FIELDS = ("theta", "theta_rate", "theta_accel", "offset", "offset_rate", "offset_accel")
+
+
+def _row(solution: kinematics.KinematicsSolution, index: int) -> kinematics.KinematicsSolution:
+    return kinematics.KinematicsSolution(**{k: v[index] for k, v in vars(solution).items()})
+
+
+def _replace(solution: kinematics.KinematicsSolution, **changes: NDArray[np.float64]) -> kinematics.KinematicsSolution:
+    return kinematics.KinematicsSolution(**(vars(solution) | changes))

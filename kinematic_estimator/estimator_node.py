@@ -1,0 +1,371 @@
+"""``estimator_node``: tactile contact angles in, object configuration and passive-joint state out.
+
+Interface (names are node-relative, so namespaces and ``--ros-args -r`` remaps apply):
+
+Subscribes (sensor-data QoS):
+    ``tactile/right/contact_angle``, ``tactile/left/contact_angle`` (sensor_msgs/JointState,
+    ``input_mode: angle``), or ``tactile/right/contact_point``, ``tactile/left/contact_point``
+    (geometry_msgs/PointStamped, ``input_mode: point``); ``arms/left_offset``
+    (geometry_msgs/PointStamped, optional: the left arm's centre in the base frame when the arms move).
+Publishes:
+    ``object/configuration`` (trajectory_msgs/JointTrajectory), ``object/passive_joint``
+    (trajectory_msgs/MultiDOFJointTrajectory), ``object/markers`` (visualization_msgs/MarkerArray),
+    ``/diagnostics`` (diagnostic_msgs/DiagnosticArray).
+Services:
+    ``~/reset`` (std_srvs/Trigger): restarts the filters and the sliding reference.
+Parameters:
+    see :data:`kinematic_estimator.core.config.PARAMETERS` and ``config/estimator.yaml``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from collections.abc import Sequence
+from typing import Any
+
+import rclpy
+import rclpy.exceptions
+import rclpy.utilities
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from geometry_msgs.msg import PointStamped
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile, qos_profile_sensor_data
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Header
+from std_srvs.srv import Trigger
+from trajectory_msgs.msg import JointTrajectory, MultiDOFJointTrajectory
+from visualization_msgs.msg import MarkerArray
+
+from kinematic_estimator import conversions
+from kinematic_estimator.core.config import (
+    PARAMETERS,
+    ParameterFileError,
+    ParameterSpec,
+    check_parameter,
+    estimator_config,
+)
+from kinematic_estimator.core.kinematics import Validity
+from kinematic_estimator.core.pipeline import (
+    EstimatorPipeline,
+    FilteredSample,
+    InputEvent,
+    ObjectEstimate,
+    Side,
+)
+from kinematic_estimator.diagnostics import FrequencyWindow, StatusBuilder
+
+__all__ = ["EstimatorNode", "main"]
+
+NODE_NAME = "estimator_node"
+_SIDES = {Side.RIGHT: "right", Side.LEFT: "left"}
+_OUTPUT_QOS = QoSProfile(depth=100)  # reliable, keep-last: a slow consumer cannot grow our memory
+# Sensor-data QoS (best effort, volatile), with room for a burst of 1 kHz samples while we are busy.
+_INPUT_QOS = QoSProfile(
+    depth=100,
+    reliability=qos_profile_sensor_data.reliability,
+    durability=qos_profile_sensor_data.durability,
+    history=qos_profile_sensor_data.history,
+)
+
+
+class StartupError(RuntimeError):
+    """The node cannot start as configured (bad parameter file or value)."""
+
+
+class EstimatorNode(Node):
+    """The estimator as a ROS node: messages -> :class:`EstimatorPipeline` -> messages."""
+
+    def __init__(self, **node_kwargs: Any) -> None:
+        super().__init__(NODE_NAME, **node_kwargs)
+        self._declare_parameters()
+        values = {spec.name: self.get_parameter(spec.name).value for spec in PARAMETERS}
+        try:
+            self._values = {name: check_parameter(name, value) for name, value in values.items()}
+            self._pipeline = EstimatorPipeline(estimator_config(self._values))
+        except ValueError as exc:
+            raise StartupError(str(exc)) from None
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self._last_receipt_ns: list[int | None] = [None, None]
+        self._last_delay_s = [math.nan, math.nan]
+        self._rates = [FrequencyWindow(), FrequencyWindow(), FrequencyWindow()]
+        self._input_rejects: dict[str, int] = {}
+        self._published = 0
+        self._positions_only = 0
+        self._last_estimate: ObjectEstimate | None = None
+        self._create_interfaces()
+        v = self._values
+        self.get_logger().info(
+            f"estimating from {v['input_mode']} inputs; r_a={v['arm_radius']} m, "
+            f"offset={v['left_arm_offset']} m, links={v['link_lengths']} m"
+        )
+
+    # -- set-up ----------------------------------------------------------------------------
+    def _declare_parameters(self) -> None:
+        for spec in PARAMETERS:
+            self.declare_parameter(spec.name, spec.default, _descriptor(spec))
+
+    def _create_interfaces(self) -> None:
+        mode = self._values["input_mode"]
+        msg_type, suffix = (JointState, "contact_angle") if mode == "angle" else (PointStamped, "contact_point")
+        self._subscriptions_in = [
+            self.create_subscription(
+                msg_type,
+                f"tactile/{_SIDES[side]}/{suffix}",
+                lambda msg, side=side: self._on_tactile(side, msg),
+                _INPUT_QOS,
+            )
+            for side in (Side.RIGHT, Side.LEFT)
+        ]
+        self._offset_sub = self.create_subscription(PointStamped, "arms/left_offset", self._on_offset, _INPUT_QOS)
+        self._publishers_out = {
+            conversions.CONFIGURATION_TOPIC: self.create_publisher(
+                JointTrajectory, conversions.CONFIGURATION_TOPIC, _OUTPUT_QOS
+            ),
+            conversions.PASSIVE_JOINT_TOPIC: self.create_publisher(
+                MultiDOFJointTrajectory, conversions.PASSIVE_JOINT_TOPIC, _OUTPUT_QOS
+            ),
+            conversions.MARKERS_TOPIC: self.create_publisher(MarkerArray, conversions.MARKERS_TOPIC, 10),
+        }
+        self._messages = self._make_message_builder()
+        self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self._reset_srv = self.create_service(Trigger, "~/reset", self._on_reset)
+        self._diag_timer = self.create_timer(self._values["diagnostics_period_s"], self._publish_diagnostics)
+
+    # -- inputs ----------------------------------------------------------------------------
+    def _on_tactile(self, side: Side, msg: JointState | PointStamped) -> None:
+        now_ns = self.get_clock().now().nanoseconds
+        self._last_receipt_ns[side] = now_ns
+        self._rates[side].event()
+        try:
+            if isinstance(msg, JointState):
+                stamp_ns, angle, rate = conversions.joint_state_to_angle(msg)
+            else:
+                stamp_ns, angle = conversions.contact_point_to_angle(msg, 0.05 * self._values["arm_radius"])
+                rate = None
+        except conversions.InvalidMessageError as exc:
+            self._count_reject(exc.reason, f"{_SIDES[side]} input rejected: {exc}")
+            return
+        self._last_delay_s[side] = (now_ns - stamp_ns) * 1e-9
+        event, samples = self._pipeline.add_angle(side, stamp_ns, angle, rate)
+        if event is InputEvent.TIME_JUMP:
+            self.get_logger().warning(
+                f"time jumped backwards to {stamp_ns * 1e-9:.3f} s on the {_SIDES[side]} input: filters reset"
+            )
+        elif event is not InputEvent.QUEUED:
+            self.get_logger().warning(
+                f"{_SIDES[side]} input at {stamp_ns * 1e-9:.6f} s rejected: {event.value}",
+                throttle_duration_sec=1.0,
+            )
+        self._publish(samples)
+
+    def _on_offset(self, msg: PointStamped) -> None:
+        self._rates[2].event()
+        stamp_ns = conversions.stamp_to_ns(msg.header.stamp)
+        event = self._pipeline.add_arm_offset(stamp_ns, msg.point.x, msg.point.y)
+        if event is not InputEvent.QUEUED:
+            self._count_reject(f"offset_{event.value}", f"arms/left_offset rejected: {event.value}")
+
+    def _count_reject(self, reason: str, log_line: str) -> None:
+        self._input_rejects[reason] = self._input_rejects.get(reason, 0) + 1
+        self.get_logger().warning(log_line, throttle_duration_sec=1.0)
+
+    # -- outputs ---------------------------------------------------------------------------
+    def _publish(self, samples: Sequence[FilteredSample]) -> None:
+        for estimate in self._pipeline.solve(samples):
+            self._last_estimate = estimate
+            if not estimate.usable:
+                flags = Validity(int(estimate.solution.flags))
+                self.get_logger().warning(
+                    f"no configuration for {estimate.stamp_ns * 1e-9:.6f} s: {flags!r}",
+                    throttle_duration_sec=1.0,
+                )
+                continue
+            self._publish_estimate(estimate)
+
+    def _publish_estimate(self, estimate: ObjectEstimate) -> None:
+        for topic, msg in self._messages.build(estimate):
+            self._publishers_out[topic].publish(msg)
+        self._published += 1
+        self._positions_only += estimate.sample.warming_up
+
+    def _make_message_builder(self) -> conversions.EstimateMessages:
+        return conversions.EstimateMessages(
+            self._values["base_frame_id"], self._pipeline.config.geometry, self._values["publish_markers"]
+        )
+
+    def _on_reset(self, _request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        self._pipeline.reset()
+        self.get_logger().info("reset: filters and sliding reference restarted")
+        response.success, response.message = True, "filters and sliding reference restarted"
+        return response
+
+    # -- parameters ------------------------------------------------------------------------
+    def _on_set_parameters(self, parameters: list[Parameter]) -> SetParametersResult:
+        """Validate every change before it applies; a refused change keeps the old values."""
+        values = dict(self._values)
+        try:
+            for parameter in parameters:
+                if parameter.name == "use_sim_time":
+                    continue
+                values[parameter.name] = check_parameter(parameter.name, parameter.value)
+            config = estimator_config(values)
+        except ValueError as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        self._values = values
+        self._pipeline.reconfigure(config)
+        self._messages = self._make_message_builder()
+        self.get_logger().info(f"parameters changed ({', '.join(p.name for p in parameters)}): filters restarted")
+        return SetParametersResult(successful=True)
+
+    # -- diagnostics -----------------------------------------------------------------------
+    def _publish_diagnostics(self) -> None:
+        now_ns = self.get_clock().now().nanoseconds
+        statuses = [
+            self._inputs_status(now_ns),
+            self._pairing_status(),
+            self._geometry_status(),
+            self._filter_status(),
+        ]
+        self._diag_pub.publish(DiagnosticArray(header=Header(stamp=self.get_clock().now().to_msg()), status=statuses))
+
+    def _status(self, task: str) -> StatusBuilder:
+        return StatusBuilder(name=f"{self.get_name()}: {task}", hardware_id=self.get_fully_qualified_name())
+
+    def _inputs_status(self, now_ns: int) -> DiagnosticStatus:
+        status = self._status("tactile inputs")
+        timeout_ns = self._values["stale_timeout_s"] * 1e9
+        for side in (Side.RIGHT, Side.LEFT):
+            name, last = _SIDES[side], self._last_receipt_ns[side]
+            status.add(f"{name} rate (Hz)", self._rates[side].tick(now_ns))
+            status.add(f"{name} stamp delay (s)", self._last_delay_s[side])
+            if last is None or now_ns - last > timeout_ns:
+                status.merge(DiagnosticStatus.STALE, f"{name} input stale")
+        status.add("left_arm_offset source", "topic" if self._pipeline.uses_live_offset else "parameter")
+        status.add("left_arm_offset rate (Hz)", self._rates[2].tick(now_ns))
+        status.add_all(sorted((f"rejected {k}", v) for k, v in self._input_rejects.items()))
+        status.add_all(sorted((f"rejected {k}", v) for k, v in self._pipeline.counters.rejected.items()))
+        if self._input_rejects or self._pipeline.counters.rejected:
+            status.merge(DiagnosticStatus.WARN, "inputs rejected")
+        status.add("time jumps", self._pipeline.counters.time_jumps)
+        return status.build()
+
+    def _pairing_status(self) -> DiagnosticStatus:
+        status = self._status("pairing")
+        counters = self._pipeline.pairing_counters
+        status.add_all(counters.items())
+        status.add("published", self._published)
+        status.add("published without rates (warm-up)", self._positions_only)
+        status.add("dropped on reset", self._pipeline.counters.dropped_on_reset)
+        if counters.get("unpaired", 0) or counters.get("late", 0):
+            status.merge(DiagnosticStatus.WARN, "some inputs could not be paired")
+        return status.build()
+
+    def _geometry_status(self) -> DiagnosticStatus:
+        status = self._status("geometry")
+        estimate = self._last_estimate
+        status.add_all(sorted((f"samples {k}", v) for k, v in self._pipeline.counters.flagged.items()))
+        if estimate is None:
+            status.merge(DiagnosticStatus.WARN, "no estimate yet")
+            return status.build()
+        solution = estimate.solution
+        flags = Validity(int(solution.flags))
+        links = self._pipeline.config.geometry.link_lengths_m
+        status.add("singularity margin |sin(theta1 - theta2)|", float(solution.singularity_margin))
+        status.add("singularity threshold", self._values["singularity_threshold"])
+        for i in range(2):
+            status.add(f"slip-off margin a{i + 1} - l{i + 1} (m)", float(links[i] - solution.l[i]))
+        for flag, level, text in _FLAG_LEVELS:
+            if flag in flags:
+                status.merge(level, text)
+        return status.build()
+
+    def _filter_status(self) -> DiagnosticStatus:
+        status = self._status("differentiation filter")
+        config = self._pipeline.config.filter
+        status.add_all(
+            [
+                ("model", config.model),
+                ("bandwidth (Hz)", config.bandwidth_hz),
+                ("fixed lag (s)", config.fixed_lag_s),
+            ]
+        )
+        for side, angle_filter in zip((Side.RIGHT, Side.LEFT), self._pipeline.filters, strict=True):
+            status.add(f"{_SIDES[side]} noise in use (rad)", angle_filter.noise_rad)
+            status.add_all((f"{_SIDES[side]} {k}", v) for k, v in angle_filter.counters.items())
+        status.add("filter restarts", self._pipeline.counters.filter_restarts)
+        if self._last_estimate is not None and self._last_estimate.sample.warming_up:
+            status.merge(DiagnosticStatus.WARN, "warming up: rates withheld")
+        return status.build()
+
+
+_FLAG_LEVELS = (
+    (Validity.NONFINITE_INPUT, DiagnosticStatus.ERROR, "non-finite input: no configuration"),
+    (
+        Validity.SINGULAR,
+        DiagnosticStatus.ERROR,
+        "singular geometry (sin(theta1 - theta2) ~ 0): no configuration",
+    ),
+    (Validity.NEGATIVE_LENGTH, DiagnosticStatus.ERROR, "negative link length: angles inconsistent"),
+    (Validity.SLIPPING_OFF_1, DiagnosticStatus.WARN, "contact beyond link 1: slipping off the right arm"),
+    (Validity.SLIPPING_OFF_2, DiagnosticStatus.WARN, "contact beyond link 2: slipping off the left arm"),
+)
+
+
+def _descriptor(spec: ParameterSpec) -> ParameterDescriptor:
+    """ParameterDescriptor with description and range (ranges apply to scalar numbers in ROS)."""
+    descriptor = ParameterDescriptor(description=spec.description, read_only=not spec.dynamic)
+    if spec.choices:
+        descriptor.additional_constraints = f"one of: {', '.join(spec.choices)}"
+    if spec.kind is float and spec.low is not None:
+        descriptor.floating_point_range = [FloatingPointRange(from_value=spec.low, to_value=spec.high)]
+    elif spec.kind is int and spec.low is not None:
+        descriptor.integer_range = [IntegerRange(from_value=int(spec.low), to_value=int(spec.high), step=1)]
+    elif spec.kind is list:
+        descriptor.additional_constraints = f"{spec.length} numbers, each in [{spec.low}, {spec.high}]"
+    return descriptor
+
+
+def _parse_cli(argv: list[str]) -> None:
+    """Handle ``--help`` (the non-ROS arguments); ROS arguments go to rclpy untouched."""
+    parser = argparse.ArgumentParser(
+        prog=NODE_NAME,
+        description="Two-link object kinematics from tactile contact angles. "
+        "Run: ros2 run kinematic_estimator estimator_node --ros-args --params-file config/estimator.yaml",
+        epilog="Parameters: " + ", ".join(spec.name for spec in PARAMETERS),
+    )
+    parser.parse_args(argv)
+
+
+def main(args: list[str] | None = None) -> int:
+    """Entry point of ``ros2 run kinematic_estimator estimator_node``."""
+    argv = sys.argv if args is None else args
+    _parse_cli(rclpy.utilities.remove_ros_args(argv)[1:])
+    rclpy.init(args=argv)
+    node = None
+    try:
+        node = EstimatorNode()
+        rclpy.spin(node)
+    except (
+        StartupError,
+        ParameterFileError,
+        rclpy.exceptions.InvalidParameterValueException,
+        rclpy.exceptions.InvalidParameterTypeException,
+    ) as exc:
+        print(f"{NODE_NAME}: refusing to start: {exc}", file=sys.stderr)
+        return 2
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,246 @@
+"""Synthetic tactile data: the paper's simulation (section 5.4), as arrays and as a bag.
+
+The paper's inputs are the rolling accelerations theta_i''(t), "a nonlinear function of time", with
+initial angles and rates, integrated at dt = 0.01 s, the arms fixed. Here each theta_i'' is a sum
+of sines, integrated in closed form, so the ground truth (angles, rates, accelerations, and
+everything eqs. 7, 11-19 give from them) is exact at every sample, whatever the sample rate; the
+noise (optional, seeded, Gaussian) goes on the published angles only. Optionally the left arm
+moves (a sinusoidal offset), exercising eqs. 15 and 18's relative-motion terms.
+
+A scenario is a mapping (``config/scenario.yaml``), validated by :func:`scenario_from_mapping`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+from geometry_msgs.msg import Point, PointStamped
+from numpy.typing import NDArray
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Header
+
+from kinematic_estimator import conversions
+from kinematic_estimator.core import kinematics
+from kinematic_estimator.core.config import EstimatorConfig
+from msg_tools.bag import BagWriter
+
+__all__ = [
+    "GROUND_TRUTH_TOPICS",
+    "TACTILE_TOPICS",
+    "Scenario",
+    "SineTerm",
+    "Trajectory",
+    "load_scenario",
+    "scenario_from_mapping",
+    "trajectory",
+    "write_bag",
+]
+
+TACTILE_TOPICS = {
+    "angle": ("/tactile/right/contact_angle", "/tactile/left/contact_angle"),
+    "point": ("/tactile/right/contact_point", "/tactile/left/contact_point"),
+}
+OFFSET_TOPIC = "/arms/left_offset"
+GROUND_TRUTH_TOPICS = ("/ground_truth/configuration", "/ground_truth/passive_joint")
+
+
+@dataclass(frozen=True)
+class SineTerm:
+    """One term a sin(2 pi f t + phase) of a second derivative (rad/s^2 or m/s^2)."""
+
+    amplitude: float
+    frequency_hz: float
+    phase_rad: float = 0.0
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """What to synthesise. Times in s; the first sample is at ``start_time_s``."""
+
+    theta0_rad: tuple[float, float] = (2.0, math.pi - 2.0)
+    theta_accel_terms: tuple[tuple[SineTerm, ...], tuple[SineTerm, ...]] = (
+        (SineTerm(1.5, 0.5), SineTerm(2.0, 1.3, 0.5)),
+        (SineTerm(-1.2, 0.4, 1.0), SineTerm(1.5, 1.1)),
+    )
+    offset_accel_terms: tuple[tuple[SineTerm, ...], tuple[SineTerm, ...]] = ((), ())
+    rate_hz: float = 100.0
+    duration_s: float = 10.0
+    start_time_s: float = 1.0
+    noise_rad: float = 0.0
+    seed: int = 0
+    jitter_s: float = 0.0
+    input_mode: str = "angle"
+
+    def __post_init__(self) -> None:
+        if not (self.rate_hz > 0 and self.duration_s > 0 and self.start_time_s > 0):
+            raise ValueError("rate_hz, duration_s and start_time_s must be > 0")
+        if self.noise_rad < 0 or self.jitter_s < 0:
+            raise ValueError("noise_rad and jitter_s must be >= 0")
+        if self.jitter_s * 2 >= 1.0 / self.rate_hz:
+            raise ValueError("jitter_s must be below half the sample period, or stamps could reorder")
+        if self.input_mode not in TACTILE_TOPICS:
+            raise ValueError(f"input_mode must be one of {', '.join(TACTILE_TOPICS)}")
+
+    @property
+    def moving_arms(self) -> bool:
+        return any(self.offset_accel_terms)
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """Exact samples: stamps (N,) ns; theta, its derivatives and the offset's, (N, 2)."""
+
+    stamps_ns: NDArray[np.int64]
+    theta: NDArray[np.float64]
+    theta_rate: NDArray[np.float64]
+    theta_accel: NDArray[np.float64]
+    offset: NDArray[np.float64]
+    offset_rate: NDArray[np.float64]
+    offset_accel: NDArray[np.float64]
+    measured: NDArray[np.float64] = field(repr=False)  # theta plus noise, as the sensors report it
+    measured_stamps_ns: NDArray[np.int64] = field(repr=False)  # (N, 2): per-sensor stamps (jitter)
+
+
+def _integrate(terms: tuple[SineTerm, ...], t: NDArray[np.float64]) -> tuple[NDArray[np.float64], ...]:
+    """Closed-form (value - value(0), rate, accel) of a sum of sines, with the initial rate chosen
+    so the linear drift cancels (the motion stays bounded)."""
+    value, rate, accel = np.zeros_like(t), np.zeros_like(t), np.zeros_like(t)
+    for term in terms:
+        w = 2.0 * math.pi * term.frequency_hz
+        arg = w * t + term.phase_rad
+        accel += term.amplitude * np.sin(arg)
+        rate += -term.amplitude / w * np.cos(arg)
+        value += -term.amplitude / w**2 * (np.sin(arg) - math.sin(term.phase_rad))
+    return value, rate, accel
+
+
+def trajectory(scenario: Scenario, left_arm_offset_m: tuple[float, float]) -> Trajectory:
+    """Sample the scenario exactly at ``rate_hz`` for ``duration_s`` (noise and jitter seeded)."""
+    count = round(scenario.duration_s * scenario.rate_hz)
+    nominal_ns = round(scenario.start_time_s * 1e9) + np.round(np.arange(count) * 1e9 / scenario.rate_hz).astype(
+        np.int64
+    )
+    rng = np.random.default_rng(scenario.seed)
+    jitter_ns = np.round(rng.uniform(-scenario.jitter_s, scenario.jitter_s, (count, 2)) * 1e9).astype(np.int64)
+    measured_stamps = nominal_ns[:, None] + jitter_ns
+    columns = [_integrate(scenario.theta_accel_terms[i], (measured_stamps[:, i] * 1e-9)) for i in range(2)]
+    # The truth is for the pair's time, the later of the two measurements, as the estimator reports it.
+    stamps_ns = measured_stamps.max(axis=1)
+    t = stamps_ns * 1e-9
+    exact = [_integrate(scenario.theta_accel_terms[i], t) for i in range(2)]
+    offset = [_integrate(scenario.offset_accel_terms[i], t) for i in range(2)]
+    theta0 = np.asarray(scenario.theta0_rad)
+    measured = theta0 + np.stack([columns[0][0], columns[1][0]], axis=-1)
+    measured = measured + rng.normal(0.0, scenario.noise_rad, measured.shape) if scenario.noise_rad else measured
+    return Trajectory(
+        stamps_ns=stamps_ns,
+        theta=theta0 + np.stack([exact[0][0], exact[1][0]], axis=-1),
+        theta_rate=np.stack([exact[0][1], exact[1][1]], axis=-1),
+        theta_accel=np.stack([exact[0][2], exact[1][2]], axis=-1),
+        offset=np.asarray(left_arm_offset_m) + np.stack([offset[0][0], offset[1][0]], axis=-1),
+        offset_rate=np.stack([offset[0][1], offset[1][1]], axis=-1),
+        offset_accel=np.stack([offset[0][2], offset[1][2]], axis=-1),
+        measured=measured,
+        measured_stamps_ns=measured_stamps,
+    )
+
+
+def ground_truth(traj: Trajectory, config: EstimatorConfig) -> kinematics.KinematicsSolution:
+    """Eqs. 7, 11-19 on the exact trajectory; sliding measured from the first sample."""
+    geometry = config.geometry
+    l0 = kinematics.link_lengths(traj.theta[0], geometry.arm_radius_m, traj.offset[0])
+    return kinematics.solve(
+        traj.theta,
+        traj.theta_rate,
+        traj.theta_accel,
+        geometry,
+        traj.theta[0],
+        l0,
+        config.singularity_threshold,
+        left_arm_offset_m=traj.offset,
+        left_arm_offset_rate=traj.offset_rate,
+        left_arm_offset_accel=traj.offset_accel,
+    )
+
+
+def _tactile_messages(scenario: Scenario, traj: Trajectory, index: int, arm_radius_m: float) -> Iterator[tuple]:
+    """(topic, message, stamp_ns) of both sensors for sample ``index``, in stamp order."""
+    out = []
+    for side in range(2):
+        stamp_ns = int(traj.measured_stamps_ns[index, side])
+        header = Header(stamp=conversions.ns_to_stamp(stamp_ns), frame_id=("right_arm", "left_arm")[side])
+        angle = float(traj.measured[index, side])
+        if scenario.input_mode == "angle":
+            msg = JointState(header=header, name=[("theta1", "theta2")[side]], position=[angle])
+        else:
+            point = Point(x=arm_radius_m * math.cos(angle), y=arm_radius_m * math.sin(angle))
+            msg = PointStamped(header=header, point=point)
+        out.append((TACTILE_TOPICS[scenario.input_mode][side], msg, stamp_ns))
+    return iter(sorted(out, key=lambda item: item[2]))
+
+
+def write_bag(path: str | Path, scenario: Scenario, config: EstimatorConfig, overwrite: bool = False) -> int:
+    """Write the scenario as a bag: tactile inputs (noisy), optional arm offset, exact ground truth.
+
+    Returns:
+        The number of samples (per sensor).
+    """
+    traj = trajectory(scenario, config.geometry.left_arm_offset_m)
+    truth = ground_truth(traj, config)
+    frame = config.extra.get("base_frame_id", "base")
+    with BagWriter(path, overwrite=overwrite) as writer:
+        for topic in TACTILE_TOPICS[scenario.input_mode]:
+            writer.add_topic(
+                topic,
+                "sensor_msgs/msg/JointState" if scenario.input_mode == "angle" else "geometry_msgs/msg/PointStamped",
+            )
+        if scenario.moving_arms:
+            writer.add_topic(OFFSET_TOPIC, "geometry_msgs/msg/PointStamped")
+        writer.add_topic(GROUND_TRUTH_TOPICS[0], "trajectory_msgs/msg/JointTrajectory")
+        writer.add_topic(GROUND_TRUTH_TOPICS[1], "trajectory_msgs/msg/MultiDOFJointTrajectory")
+        for i, stamp_ns in enumerate(traj.stamps_ns.tolist()):
+            if scenario.moving_arms:
+                offset = PointStamped(
+                    header=Header(stamp=conversions.ns_to_stamp(stamp_ns), frame_id=frame),
+                    point=Point(x=float(traj.offset[i, 0]), y=float(traj.offset[i, 1])),
+                )
+                writer.write(OFFSET_TOPIC, offset, stamp_ns)
+            for topic, msg, sensor_stamp_ns in _tactile_messages(scenario, traj, i, config.geometry.arm_radius_m):
+                writer.write(topic, msg, sensor_stamp_ns)
+            row = _solution_row(truth, i)
+            args = (stamp_ns, frame, traj.theta[i], traj.theta_rate[i], traj.theta_accel[i], row)
+            writer.write(GROUND_TRUTH_TOPICS[0], conversions.configuration_message(*args), stamp_ns)
+            writer.write(GROUND_TRUTH_TOPICS[1], conversions.passive_joint_message(*args), stamp_ns)
+    return len(traj.stamps_ns)
+
+
+def _solution_row(solution: kinematics.KinematicsSolution, index: int) -> kinematics.KinematicsSolution:
+    return kinematics.KinematicsSolution(**{k: v[index] for k, v in vars(solution).items()})
+
+
+def scenario_from_mapping(values: Mapping[str, Any]) -> Scenario:
+    """A Scenario from a YAML-style mapping; unknown keys are refused (typos must not pass silently)."""
+    known = set(Scenario.__dataclass_fields__)
+    unknown = set(values) - known
+    if unknown:
+        raise ValueError(f"unknown scenario keys: {', '.join(sorted(unknown))}; known: {', '.join(sorted(known))}")
+    kwargs = dict(values)
+    for key in ("theta_accel_terms", "offset_accel_terms"):
+        if key in kwargs:
+            kwargs[key] = tuple(tuple(SineTerm(*term) for term in side) for side in kwargs[key])
+    for key in ("theta0_rad",):
+        if key in kwargs:
+            kwargs[key] = tuple(float(v) for v in kwargs[key])
+    return Scenario(**kwargs)
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Read ``config/scenario.yaml`` (key ``scenario``) with safe YAML loading."""
+    document = yaml.safe_load(Path(path).read_text()) or {}
+    return scenario_from_mapping(document.get("scenario", {}))

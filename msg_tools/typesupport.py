@@ -1,0 +1,310 @@
+"""Message type names, classes and ``ros2msg`` definitions without ``rosidl_runtime_py``.
+
+* :func:`normalize_type_name` turns ``pkg/Type`` into ``pkg/msg/Type``.
+* :func:`get_message_class` imports the rclpy message class of a type name.
+* :func:`message_definition` builds the complete ``ros2msg`` text that rosbag2 embeds in MCAP
+  schemas (``rosbag2_cpp::LocalMessageDefinitionSource::get_full_text``): the type's own ``.msg``
+  file verbatim, then for every dependency not yet written -- depth-first, the dependencies of one
+  type in sorted order, each type once -- ``"\\n"``, a line of 80 ``=``, ``MSG: pkg/Type`` and that
+  type's ``.msg`` file verbatim.
+* :func:`type_name_of` gives ``pkg/msg/Type`` for a message object or class.
+* :func:`serialize` is :func:`rclpy.serialization.serialize_message` cut to the exact CDR length.
+  rmw_fastrtps (Jazzy) sizes its buffer with Fast CDR's size calculator, which reserves alignment
+  padding for empty sequences of 8-byte elements that the serializer never writes; the surplus
+  bytes are uninitialised memory and make strict readers (rosbags: "CDR message size mismatch")
+  reject the message. :func:`cdr_size` computes the true XCDR1 size from the message's values;
+  alignment padding, also uninitialised, is zeroed so that equal messages serialise equally.
+
+Deviation from rosbag2: ``wstring`` counts as a primitive here, where rosbag2 would look for a
+``.msg`` called ``wstring`` and fall back to an IDL definition.
+"""
+
+from __future__ import annotations
+
+import functools
+import importlib
+import importlib.util
+import os
+import re
+import sys
+from pathlib import Path
+from typing import Any
+
+from msg_tools.errors import UnknownMessageTypeError
+
+__all__ = [
+    "cdr_size",
+    "find_definition_file",
+    "get_message_class",
+    "message_definition",
+    "normalize_type_name",
+    "serialize",
+    "type_name_of",
+]
+
+DELIMITER = "=" * 80 + "\n"
+"""The line rosbag2 writes between the definitions of a complete ``ros2msg`` text."""
+
+_NAME = r"[A-Za-z][A-Za-z0-9_]*"
+_TYPE_RE = re.compile(rf"^({_NAME})/(?:({_NAME})/)?({_NAME})$")
+# rosbag2's MSG_FIELD_TYPE_REGEX; std::regex's ``^`` only matches at the start of the text.
+_FIELD_TYPE_RE = re.compile(r"(?:\A|\n)\s*([a-zA-Z0-9_/]+)(?:\[[^\]]*\])?\s+")
+_PRIMITIVES = frozenset(
+    {"bool", "byte", "char", "float32", "float64", "string", "wstring"}
+    | {f"{sign}int{bits}" for sign in ("", "u") for bits in (8, 16, 32, 64)}
+)
+_MAX_DEPTH = 50
+
+
+def _split(type_name: str) -> tuple[str, str, str]:
+    """Split ``pkg/Type`` or ``pkg/ns/Type`` into (package, namespace, name)."""
+    match = _TYPE_RE.match(type_name.strip()) if isinstance(type_name, str) else None
+    if match is None:
+        raise UnknownMessageTypeError(
+            f"invalid message type name {type_name!r}: expected 'package/msg/Type' or 'package/Type'"
+        )
+    package, namespace, name = match.groups()
+    return package, namespace or "msg", name
+
+
+def normalize_type_name(name: str) -> str:
+    """Return the full ``pkg/msg/Type`` form of ``name`` (``pkg/Type`` gains ``/msg/``).
+
+    Raises:
+        UnknownMessageTypeError: ``name`` is not of the form ``pkg/Type`` or ``pkg/ns/Type``.
+    """
+    package, namespace, type_ = _split(name)
+    return f"{package}/{namespace}/{type_}"
+
+
+@functools.lru_cache(maxsize=512)
+def get_message_class(type_name: str) -> type:
+    """Import and return the rclpy message class for ``type_name`` (``pkg/msg/Type`` or ``pkg/Type``).
+
+    Raises:
+        UnknownMessageTypeError: the name is malformed, the Python package is not installed, or it
+            has no such message.
+    """
+    package, namespace, name = _split(type_name)
+    full = f"{package}/{namespace}/{name}"
+    module_name = f"{package}.{namespace}"
+    try:
+        module = importlib.import_module(module_name)
+    except ImportError as exc:
+        raise UnknownMessageTypeError(
+            f"cannot import message type {full!r}: Python module {module_name!r} is not available "
+            f"({exc}); is the interface package installed and the ROS environment sourced?"
+        ) from None
+    cls = getattr(module, name, None)
+    if not isinstance(cls, type) or not hasattr(cls, "get_fields_and_field_types"):
+        raise UnknownMessageTypeError(f"module {module_name!r} has no message type {name!r} ({full!r})")
+    return cls
+
+
+def type_name_of(msg_or_class: object) -> str:
+    """Return ``pkg/msg/Type`` for an rclpy message instance or class.
+
+    Raises:
+        TypeError: the argument is neither an rclpy message nor a message class.
+    """
+    cls = msg_or_class if isinstance(msg_or_class, type) else type(msg_or_class)
+    parts = cls.__module__.split(".")
+    if not hasattr(cls, "get_fields_and_field_types") or len(parts) < 2:
+        raise TypeError(f"{cls.__module__}.{cls.__qualname__} is not an rclpy message type")
+    return f"{parts[0]}/{parts[1]}/{cls.__name__}"
+
+
+def _share_roots(package: str) -> list[Path]:
+    """Candidate ``share/<package>`` directories, most specific first."""
+    roots: list[Path] = []
+    try:
+        from ament_index_python.packages import get_package_share_directory
+
+        roots.append(Path(get_package_share_directory(package)))
+    except Exception:
+        pass
+    prefixes = [p for p in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep) if p]
+    prefixes += [sys.prefix, sys.base_prefix]
+    spec = importlib.util.find_spec(package) if package.isidentifier() else None
+    for location in (spec.submodule_search_locations or []) if spec else []:
+        prefixes += [str(p) for p in Path(location).resolve().parents][:6]
+    roots += [Path(prefix) / "share" / package for prefix in prefixes]
+    return list(dict.fromkeys(roots))
+
+
+@functools.lru_cache(maxsize=1024)
+def find_definition_file(type_name: str) -> Path:
+    """Return the path of the ``.msg`` file that defines ``type_name``.
+
+    Looks in the ament index (when ``AMENT_PREFIX_PATH`` is set), then ``<prefix>/share/<pkg>``
+    for ``sys.prefix`` and for the ancestors of the installed Python package.
+
+    Raises:
+        UnknownMessageTypeError: no such file was found.
+    """
+    package, namespace, name = _split(type_name)
+    roots = _share_roots(package)
+    for root in roots:
+        candidate = root / namespace / f"{name}.msg"
+        if candidate.is_file():
+            return candidate
+    looked = ", ".join(str(r / namespace) for r in roots[:4])
+    raise UnknownMessageTypeError(f"no .msg definition for {package}/{namespace}/{name} (looked in {looked})")
+
+
+def _read_definition(type_name: str) -> str:
+    return find_definition_file(type_name).read_text(encoding="utf-8")
+
+
+def _dependencies(text: str, package: str) -> list[str]:
+    """Non-primitive field types of a ``.msg`` text as rosbag2 names them, sorted, unique."""
+    found: set[str] = set()
+    for match in _FIELD_TYPE_RE.finditer(text):
+        field_type = match.group(1)
+        if field_type in _PRIMITIVES:
+            continue
+        found.add(field_type if "/" in field_type else f"{package}/{field_type}")
+    return sorted(found)
+
+
+@functools.lru_cache(maxsize=512)
+def message_definition(type_name: str) -> str:
+    """Return the complete ``ros2msg`` definition of ``type_name`` exactly as rosbag2 writes it.
+
+    Raises:
+        UnknownMessageTypeError: the type or one of its field types has no ``.msg`` file.
+    """
+    seen: set[str] = set()
+
+    def append(name: str, depth: int) -> str:
+        if depth > _MAX_DEPTH:
+            raise UnknownMessageTypeError(f"definition of {type_name!r} nests deeper than {_MAX_DEPTH}")
+        text = _read_definition(name)
+        result = text
+        for dep in _dependencies(text, _split(name)[0]):
+            if dep not in seen:
+                seen.add(dep)
+                result += "\n" + DELIMITER + f"MSG: {dep}\n" + append(dep, depth + 1)
+        return result
+
+    return append(type_name, 0)
+
+
+_BASIC_SIZES = {
+    "boolean": 1,
+    "octet": 1,
+    "char": 1,
+    "int8": 1,
+    "uint8": 1,
+    "int16": 2,
+    "uint16": 2,
+    "wchar": 2,
+    "int32": 4,
+    "uint32": 4,
+    "float": 4,
+    "int64": 8,
+    "uint64": 8,
+    "double": 8,
+}
+
+
+class _UnsupportedTypeError(Exception):
+    """Internal: a field type whose CDR size is not computed here (wstring, long double)."""
+
+
+class _Layout:
+    """Walks a message's XCDR1 layout: end offset and the alignment gaps on the way."""
+
+    def __init__(self) -> None:
+        self.offset = 0
+        self.gaps: list[tuple[int, int]] = []
+
+    def align(self, size: int) -> None:
+        aligned = -(-self.offset // size) * size
+        if aligned != self.offset:
+            self.gaps.append((self.offset, aligned))
+            self.offset = aligned
+
+    def basic(self, typename: str, count: int = 1) -> None:
+        size = _BASIC_SIZES.get(typename)
+        if size is None:
+            raise _UnsupportedTypeError(typename)
+        self.align(size)
+        self.offset += count * size
+
+    def value(self, value: object, slot: object) -> None:
+        from rosidl_parser import definition as d
+
+        if isinstance(slot, d.BasicType):
+            self.basic(slot.typename)
+        elif isinstance(slot, d.AbstractString):
+            self.align(4)
+            self.offset += 4 + len(str(value).encode("utf-8")) + 1
+        elif isinstance(slot, d.NamespacedType):
+            self.message(value)
+        elif isinstance(slot, d.AbstractNestedType):
+            self.nested(value, slot)
+        else:
+            raise _UnsupportedTypeError(type(slot).__name__)
+
+    def nested(self, items: Any, slot: Any) -> None:
+        from rosidl_parser import definition as d
+
+        if isinstance(slot, d.AbstractSequence):
+            self.basic("uint32")
+        if not len(items):
+            return  # an empty sequence adds no element alignment
+        if isinstance(slot.value_type, d.BasicType):
+            self.basic(slot.value_type.typename, len(items))
+            return
+        for item in items:
+            self.value(item, slot.value_type)
+
+    def message(self, msg: Any) -> None:
+        fields = msg.get_fields_and_field_types()
+        if not fields:
+            self.offset += 1  # rosidl gives empty structures one uint8 member
+        for name, slot in zip(fields, msg.SLOT_TYPES, strict=True):
+            self.value(getattr(msg, name), slot)
+
+
+def _layout(msg: object) -> _Layout:
+    layout = _Layout()
+    try:
+        layout.message(msg)
+    except _UnsupportedTypeError as exc:
+        raise TypeError(f"cannot compute the CDR size of a {type_name_of(msg)} field of type {exc}") from None
+    return layout
+
+
+def cdr_size(msg: object) -> int:
+    """Exact CDR (XCDR1) size of ``msg`` in bytes, including the 4-byte encapsulation header.
+
+    Raises:
+        TypeError: ``msg`` has a field type whose size is not computed here (``wstring``).
+    """
+    return 4 + _layout(msg).offset
+
+
+def serialize(msg: object) -> bytes:
+    """Serialise ``msg`` with rclpy, deterministically and at its exact CDR length.
+
+    rclpy's bytes are cut to :func:`cdr_size` and their alignment padding (uninitialised memory)
+    is zeroed, so equal messages give equal bytes. They are returned unchanged if the message is
+    not little-endian plain CDR, if its layout cannot be computed, or if it exceeds rclpy's bytes.
+    """
+    from rclpy.serialization import serialize_message
+
+    data = serialize_message(msg)
+    if data[:2] != b"\x00\x01":
+        return data
+    try:
+        layout = _layout(msg)
+    except TypeError:
+        return data
+    if 4 + layout.offset > len(data):
+        return data
+    out = bytearray(data[: 4 + layout.offset])
+    for begin, end in layout.gaps:
+        out[4 + begin : 4 + end] = bytes(end - begin)
+    return bytes(out)

@@ -1,0 +1,123 @@
+"""Shared test machinery for tests that run real nodes over real DDS (loopback, own domain id).
+
+A node under test runs as a separate process (``python -m kinematic_estimator.<node>``), started by
+:func:`start_node`; the test talks to it through a :class:`Probe`, an ordinary rclpy node in the
+test process with publishers and subscribers. Nothing here fakes rclpy or DDS.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterator, Sequence
+from pathlib import Path
+from typing import Any
+
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import QoSProfile
+
+ROOT = Path(__file__).resolve().parents[1]
+RELIABLE = QoSProfile(depth=10000)
+
+
+def node_env() -> dict[str, str]:
+    """The environment for a node subprocess: loopback DDS, this test process's domain id."""
+    env = dict(os.environ)
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    env["PYTHONPATH"] = os.pathsep.join([str(ROOT), env.get("PYTHONPATH", "")])
+    env["PYTHONUNBUFFERED"] = "1"
+    return env
+
+
+def ros_args(parameters: dict[str, Any] | None = None, params_file: Path | None = None) -> list[str]:
+    """``--ros-args -p name:=value ...`` for a node subprocess."""
+    args = ["--ros-args"]
+    if params_file is not None:
+        args += ["--params-file", str(params_file)]
+    for name, value in (parameters or {}).items():
+        text = str(value).lower() if isinstance(value, bool) else str(value)
+        args += ["-p", f"{name}:={text}"]
+    return args
+
+
+@contextlib.contextmanager
+def start_node(module: str, args: Sequence[str] = (), log_path: Path | None = None) -> Iterator[subprocess.Popen]:
+    """Run ``python -m <module> <args>`` for the duration of the block, then SIGINT it (kill if stuck)."""
+    log = open(log_path, "w") if log_path is not None else subprocess.DEVNULL  # noqa: SIM115
+    process = subprocess.Popen(
+        [sys.executable, "-m", module, *args], env=node_env(), cwd=ROOT, stdout=log, stderr=subprocess.STDOUT
+    )
+    try:
+        yield process
+    finally:
+        stop_process(process)
+        if log is not subprocess.DEVNULL:
+            log.close()
+
+
+def stop_process(process: subprocess.Popen, timeout_s: float = 10.0) -> int:
+    """SIGINT, wait; SIGKILL if it does not end. Returns the exit code."""
+    if process.poll() is None:
+        process.send_signal(signal.SIGINT)
+        try:
+            process.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            process.kill()
+            process.wait()
+    return process.returncode
+
+
+class Probe:
+    """The test's own rclpy node: publish, collect, and spin until a condition holds."""
+
+    def __init__(self, name: str = "probe") -> None:
+        self.node: Node = rclpy.create_node(name)
+        self.executor = SingleThreadedExecutor()
+        self.executor.add_node(self.node)
+        self.received: dict[str, list[Any]] = {}
+
+    def subscribe(self, msg_type: type, topic: str, qos: QoSProfile = RELIABLE) -> list[Any]:
+        """Collect every message on ``topic`` into the returned list."""
+        bucket = self.received.setdefault(topic, [])
+        self.node.create_subscription(msg_type, topic, bucket.append, qos)
+        return bucket
+
+    def publisher(self, msg_type: type, topic: str, qos: QoSProfile = RELIABLE):
+        return self.node.create_publisher(msg_type, topic, qos)
+
+    def spin_until(self, condition: Callable[[], bool], timeout_s: float) -> bool:
+        """Spin until ``condition()`` or the timeout; returns whether the condition held."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if condition():
+                return True
+            self.executor.spin_once(timeout_sec=0.01)
+        return condition()
+
+    def spin_for(self, duration_s: float) -> None:
+        self.spin_until(lambda: False, duration_s)
+
+    def wait_for_subscribers(self, publishers: Sequence[Any], timeout_s: float = 15.0) -> None:
+        ok = self.spin_until(lambda: all(p.get_subscription_count() > 0 for p in publishers), timeout_s)
+        assert ok, "the node under test never subscribed (did it start?)"
+
+    def wait_for_publisher(self, topic: str, timeout_s: float = 15.0) -> None:
+        ok = self.spin_until(lambda: self.node.count_publishers(topic) > 0, timeout_s)
+        assert ok, f"nobody publishes {topic} (did the node start?)"
+
+    def call(self, srv_type: type, name: str, request: Any, timeout_s: float = 10.0) -> Any:
+        client = self.node.create_client(srv_type, name)
+        assert client.wait_for_service(timeout_sec=timeout_s), f"service {name} not available"
+        future = client.call_async(request)
+        assert self.spin_until(future.done, timeout_s), f"service {name} did not answer"
+        return future.result()
+
+    def close(self) -> None:
+        self.executor.remove_node(self.node)
+        self.node.destroy_node()

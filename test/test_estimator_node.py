@@ -1,0 +1,369 @@
+"""estimator_node as a separate process on real DDS (loopback), fed and read back by a probe node.
+
+Reference values are the exact ground truth of a synthesised trajectory (closed-form angles,
+rates and accelerations through eqs. 7, 11-19, which test_kinematics checks against sympy); the
+node's path to its numbers -- messages, pairing, filtering, the pipeline -- is independent of it.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from geometry_msgs.msg import Point, PointStamped
+from rcl_interfaces.msg import Parameter as ParameterMsg
+from rcl_interfaces.msg import ParameterType, ParameterValue
+from rcl_interfaces.srv import GetParameters, SetParameters
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Header
+from std_srvs.srv import Trigger
+from trajectory_msgs.msg import JointTrajectory, MultiDOFJointTrajectory
+
+from kinematic_estimator.conversions import JOINT_NAMES, ns_to_stamp, stamp_to_ns
+from kinematic_estimator.core.config import default_values, estimator_config
+from msg_tools.synth import Scenario, SineTerm, ground_truth, trajectory
+from ros_harness import Probe, ros_args, start_node
+
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
+
+NODE = "kinematic_estimator.estimator_node"
+CONFIG = estimator_config(default_values())
+
+
+@pytest.fixture(scope="module", autouse=True)
+def ros_context():
+    rclpy.init()
+    yield
+    rclpy.try_shutdown()
+
+
+@pytest.fixture
+def probe():
+    p = Probe(f"probe_{time.monotonic_ns()}")
+    yield p
+    p.close()
+
+
+class Feed:
+    """Publishes a trajectory's samples to the node's tactile inputs, paced in real time."""
+
+    def __init__(self, probe: Probe, mode: str = "angle", offset: bool = False) -> None:
+        self.probe = probe
+        self.mode = mode
+        msg_type, suffix = (JointState, "contact_angle") if mode == "angle" else (PointStamped, "contact_point")
+        self.pubs = [probe.publisher(msg_type, f"/tactile/{side}/{suffix}") for side in ("right", "left")]
+        self.offset_pub = probe.publisher(PointStamped, "/arms/left_offset") if offset else None
+        self.configs = probe.subscribe(JointTrajectory, "/object/configuration")
+        self.joints = probe.subscribe(MultiDOFJointTrajectory, "/object/passive_joint")
+        self.diagnostics = probe.subscribe(DiagnosticArray, "/diagnostics")
+        probe.wait_for_subscribers(self.pubs)
+        probe.wait_for_publisher("/object/configuration")
+        probe.spin_for(0.5)  # discovery is seen from both ends at slightly different times
+
+    def message(self, side: int, stamp_ns: int, angle: float):
+        header = Header(stamp=ns_to_stamp(stamp_ns))
+        if self.mode == "angle":
+            return JointState(header=header, position=[angle])
+        r = CONFIG.geometry.arm_radius_m
+        return PointStamped(header=header, point=Point(x=r * math.cos(angle), y=r * math.sin(angle)))
+
+    def publish(self, stamps_ns, angles, rate_hz: float, offsets=None, skip: Callable[[int, int], bool] | None = None):
+        """Publish sample i of both sides at i / rate_hz; ``skip(i, side)`` leaves a message out."""
+        start = time.monotonic()
+        for i in range(len(stamps_ns)):
+            if self.offset_pub is not None and offsets is not None:
+                self.offset_pub.publish(
+                    PointStamped(
+                        header=Header(stamp=ns_to_stamp(int(stamps_ns[i]))),
+                        point=Point(x=float(offsets[i][0]), y=float(offsets[i][1])),
+                    )
+                )
+            for side in range(2):
+                if skip is None or not skip(i, side):
+                    self.pubs[side].publish(self.message(side, int(stamps_ns[i]), float(angles[i][side])))
+            self.probe.executor.spin_once(timeout_sec=0)
+            delay = start + (i + 1) / rate_hz - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+
+    def wait_outputs(self, count: int, timeout_s: float = 10.0) -> bool:
+        return self.probe.spin_until(lambda: len(self.configs) >= count, timeout_s)
+
+    def latest_status(self, task: str) -> DiagnosticStatus | None:
+        for array in reversed(self.diagnostics):
+            for status in array.status:
+                if status.name.endswith(f": {task}"):
+                    return status
+        return None
+
+
+def values(status: DiagnosticStatus) -> dict[str, str]:
+    return {kv.key: kv.value for kv in status.values}
+
+
+def scenario(**changes) -> Scenario:
+    return Scenario(**({"duration_s": 3.0, "noise_rad": 0.0} | changes))
+
+
+def by_stamp(configs: list[JointTrajectory]) -> dict[int, JointTrajectory]:
+    return {stamp_to_ns(m.header.stamp): m for m in configs}
+
+
+def assert_matches_truth(configs, traj, truth, warmup_s=0.5, tol=(1e-4, 2e-2, 0.5)):
+    """Positions, velocities, accelerations of every output match the exact truth at its stamp."""
+    index = {int(s): i for i, s in enumerate(traj.stamps_ns)}
+    t0 = int(traj.stamps_ns[0])
+    checked = 0
+    for msg in configs:
+        stamp = stamp_to_ns(msg.header.stamp)
+        i = index[stamp]
+        assert list(msg.joint_names) == list(JOINT_NAMES)
+        point = msg.points[0]
+        expected_pos = [*traj.theta[i], *truth.l[i], *truth.d[i], traj.theta[i, 1] - traj.theta[i, 0]]
+        np.testing.assert_allclose(point.positions, expected_pos, atol=tol[0])
+        if stamp - t0 < warmup_s * 1e9:
+            continue
+        expected_vel = [
+            *traj.theta_rate[i],
+            *truth.l_rate[i],
+            *truth.d_rate[i],
+            np.diff(traj.theta_rate[i])[0],
+        ]
+        expected_acc = [
+            *traj.theta_accel[i],
+            *truth.l_accel[i],
+            *truth.d_accel[i],
+            np.diff(traj.theta_accel[i])[0],
+        ]
+        np.testing.assert_allclose(point.velocities, expected_vel, atol=tol[1])
+        np.testing.assert_allclose(point.accelerations, expected_acc, atol=tol[2])
+        checked += 1
+    assert checked > 0
+
+
+@pytest.mark.parametrize("rate_hz", [100.0, 1000.0])
+def test_outputs_match_truth_and_every_pair_comes_out(probe: Probe, rate_hz: float, tmp_path: Path) -> None:
+    sc = scenario(rate_hz=rate_hz, duration_s=3.0 if rate_hz == 100.0 else 2.0)
+    traj = trajectory(sc, CONFIG.geometry.left_arm_offset_m)
+    truth = ground_truth(traj, CONFIG)
+    with start_node(NODE, ros_args({"publish_markers": False}), tmp_path / "node.log"):
+        feed = Feed(probe)
+        feed.publish(traj.stamps_ns, traj.measured, rate_hz)
+        assert feed.wait_outputs(len(traj.stamps_ns)), f"{len(feed.configs)} of {len(traj.stamps_ns)} out"
+        probe.spin_for(0.3)
+    assert len(feed.configs) == len(traj.stamps_ns) == len(feed.joints)
+    stamps = [stamp_to_ns(m.header.stamp) for m in feed.configs]
+    assert stamps == sorted(traj.stamps_ns.tolist())
+    assert_matches_truth(feed.configs, traj, truth)
+    # Passive joint: p3 through eq. 7, its rate through eq. 14.
+    last = feed.joints[-1]
+    i = len(traj.stamps_ns) - 1
+    np.testing.assert_allclose(
+        [last.points[0].transforms[0].translation.x, last.points[0].transforms[0].translation.y],
+        truth.p3[i],
+        atol=1e-4,
+    )
+    np.testing.assert_allclose(
+        [last.points[0].velocities[0].linear.x, last.points[0].velocities[0].linear.y],
+        truth.p3_rate[i],
+        atol=2e-2,
+    )
+    assert last.points[0].velocities[0].angular.z == pytest.approx(traj.theta_rate[i, 0], abs=2e-2)
+
+
+def test_jittered_streams_pair_completely(probe: Probe, tmp_path: Path) -> None:
+    sc = scenario(jitter_s=0.0008, duration_s=2.0)
+    traj = trajectory(sc, CONFIG.geometry.left_arm_offset_m)
+    with start_node(NODE, ros_args({"sync.slop_s": 0.002}), tmp_path / "node.log"):
+        feed = Feed(probe)
+        start = time.monotonic()
+        for i in range(len(traj.stamps_ns)):
+            for side in sorted(range(2), key=lambda s: traj.measured_stamps_ns[i, s]):
+                feed.pubs[side].publish(
+                    feed.message(side, int(traj.measured_stamps_ns[i, side]), float(traj.measured[i, side]))
+                )
+            time.sleep(max(0.0, start + (i + 1) / sc.rate_hz - time.monotonic()))
+        assert feed.wait_outputs(len(traj.stamps_ns))
+    stamps = [stamp_to_ns(m.header.stamp) for m in feed.configs]
+    assert stamps == traj.stamps_ns.tolist()  # the pair's time is the later of its two stamps
+
+
+def test_stale_stream_then_recovery(probe: Probe, tmp_path: Path) -> None:
+    sc = scenario(duration_s=4.0)
+    traj = trajectory(sc, CONFIG.geometry.left_arm_offset_m)
+    stall = range(100, 250)  # the left sensor is silent for 1.5 s
+    params = {"stale_timeout_s": 0.5, "diagnostics_period_s": 0.2}
+    with start_node(NODE, ros_args(params), tmp_path / "node.log"):
+        feed = Feed(probe)
+        seen_stale = []
+
+        def skip(i: int, side: int) -> bool:
+            if i in (200, 399):
+                status = feed.latest_status("tactile inputs")
+                seen_stale.append(status is not None and status.level == DiagnosticStatus.STALE)
+            return side == 1 and i in stall
+
+        feed.publish(traj.stamps_ns, traj.measured, sc.rate_hz, skip=skip)
+        feed.wait_outputs(len(traj.stamps_ns) - len(stall))
+        probe.spin_for(0.5)
+    assert seen_stale == [True, False]
+    stall_stamps = set(traj.stamps_ns[list(stall)].tolist())
+    out = [stamp_to_ns(m.header.stamp) for m in feed.configs]
+    assert not stall_stamps & set(out), "an output was built from a stale pairing"
+    assert len(out) == len(traj.stamps_ns) - len(stall)
+    assert int(values(feed.latest_status("pairing"))["unpaired"]) == len(stall)
+
+
+def test_nan_duplicate_out_of_order_are_rejected_and_counted(probe: Probe, tmp_path: Path) -> None:
+    sc = scenario(duration_s=2.0)
+    traj = trajectory(sc, CONFIG.geometry.left_arm_offset_m)
+    angles = traj.measured.copy()
+    angles[50, 0] = math.nan
+    with start_node(NODE, ros_args({"diagnostics_period_s": 0.2}), tmp_path / "node.log"):
+        feed = Feed(probe)
+        feed.publish(traj.stamps_ns[:100], angles[:100], sc.rate_hz)
+        right = feed.pubs[0]
+        right.publish(feed.message(0, int(traj.stamps_ns[99]), 2.0))  # duplicate stamp
+        right.publish(feed.message(0, int(traj.stamps_ns[90]), 2.0))  # out of order (newest is 99)
+        feed.publish(traj.stamps_ns[100:], angles[100:], sc.rate_hz)
+        feed.wait_outputs(len(traj.stamps_ns) - 1)
+        probe.spin_for(0.5)
+    out = [stamp_to_ns(m.header.stamp) for m in feed.configs]
+    assert int(traj.stamps_ns[50]) not in out
+    assert len(out) == len(traj.stamps_ns) - 1
+    assert all(np.isfinite(m.points[0].positions).all() for m in feed.configs)
+    inputs = values(feed.latest_status("tactile inputs"))
+    pairing = values(feed.latest_status("pairing"))
+    assert inputs["rejected nonfinite"] == "1"
+    assert pairing["duplicate"] == "1" and pairing["out_of_order"] == "1"
+
+
+def test_singular_passage_publishes_nothing_and_says_why(probe: Probe, tmp_path: Path) -> None:
+    # theta1 and theta2 cross (sin(theta1 - theta2) = 0 at t = 0.5 s): a ramp the filters track exactly.
+    t = np.arange(100) / 100.0
+    stamps = (10**9 + np.round(t * 1e9)).astype(np.int64)
+    angles = np.stack([1.5 + 0.2 * t, 1.7 - 0.2 * t], axis=-1)
+    margin = np.abs(np.sin(angles[:, 0] - angles[:, 1]))
+    params = {"diagnostics_period_s": 0.1, "singularity_threshold": 0.05}
+    with start_node(NODE, ros_args(params), tmp_path / "node.log"):
+        feed = Feed(probe)
+        levels = []
+
+        def skip(i: int, side: int) -> bool:
+            if side == 0 and i in (50, 99):
+                status = feed.latest_status("geometry")
+                levels.append(status.level if status else None)
+            return False
+
+        feed.publish(stamps, angles, 100.0, skip=skip)
+        feed.wait_outputs(int(np.sum(margin >= 0.05)), timeout_s=3.0)
+        probe.spin_for(0.3)
+    out = {stamp_to_ns(m.header.stamp) for m in feed.configs}
+    assert not out & set(stamps[margin < 0.045].tolist()), "a configuration was published at a singularity"
+    assert set(stamps[margin > 0.06].tolist()) <= out
+    assert levels == [DiagnosticStatus.ERROR, DiagnosticStatus.OK]
+    assert int(values(feed.latest_status("geometry"))["samples singular"]) >= int(np.sum(margin < 0.045))
+    assert "singular" in (tmp_path / "node.log").read_text().lower()
+
+
+def test_slip_off_is_published_with_a_warning(probe: Probe, tmp_path: Path) -> None:
+    sc = scenario(duration_s=1.5)
+    traj = trajectory(sc, CONFIG.geometry.left_arm_offset_m)
+    truth = ground_truth(traj, CONFIG)
+    a1 = float(truth.l[:, 0].min()) - 0.01  # link 1 shorter than its contact distance: slipping off
+    with start_node(NODE, ros_args({"link_lengths": f"[{a1}, 0.8]", "diagnostics_period_s": 0.2}), tmp_path / "n"):
+        feed = Feed(probe)
+        feed.publish(traj.stamps_ns, traj.measured, sc.rate_hz)
+        feed.wait_outputs(len(traj.stamps_ns))
+        probe.spin_for(0.5)
+    assert len(feed.configs) == len(traj.stamps_ns)
+    status = feed.latest_status("geometry")
+    assert status.level == DiagnosticStatus.WARN and "slipping off the right arm" in status.message
+    assert float(values(status)["slip-off margin a1 - l1 (m)"]) < 0
+
+
+def test_time_jump_backwards_resets_and_continues(probe: Probe, tmp_path: Path) -> None:
+    sc = scenario(duration_s=1.0)
+    traj = trajectory(sc, CONFIG.geometry.left_arm_offset_m)
+    later = traj.stamps_ns + 100 * 10**9  # first a run at t = 101 s, then the bag "loops" back to 1 s
+    with start_node(NODE, ros_args({"diagnostics_period_s": 0.2}), tmp_path / "node.log") as process:
+        feed = Feed(probe)
+        feed.publish(later, traj.measured, sc.rate_hz)
+        feed.publish(traj.stamps_ns, traj.measured, sc.rate_hz)
+        feed.wait_outputs(2 * len(traj.stamps_ns) - 1)
+        probe.spin_for(0.5)
+    del process
+    out = [stamp_to_ns(m.header.stamp) for m in feed.configs]
+    assert out[: len(later)] == later.tolist()
+    assert out[-1] == int(traj.stamps_ns[-1])
+    assert len(out) >= 2 * len(traj.stamps_ns) - 1  # at most the message that revealed the jump is lost
+    assert values(feed.latest_status("tactile inputs"))["time jumps"] == "1"
+    assert "time jumped backwards" in (tmp_path / "node.log").read_text()
+
+
+def _set_parameter(probe: Probe, name: str, value: ParameterValue) -> bool:
+    request = SetParameters.Request(parameters=[ParameterMsg(name=name, value=value)])
+    return probe.call(SetParameters, "/estimator_node/set_parameters", request).results[0].successful
+
+
+def _get_parameter(probe: Probe, name: str) -> ParameterValue:
+    return probe.call(GetParameters, "/estimator_node/get_parameters", GetParameters.Request(names=[name])).values[0]
+
+
+def test_parameter_change_at_run_time_is_validated(probe: Probe, tmp_path: Path) -> None:
+    with start_node(NODE, ros_args(), tmp_path / "node.log"):
+        probe.wait_for_publisher("/object/configuration")
+        bad = ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=-1.0)
+        assert not _set_parameter(probe, "arm_radius", bad)
+        assert _get_parameter(probe, "arm_radius").double_value == pytest.approx(0.06)
+        overlap = ParameterValue(type=ParameterType.PARAMETER_DOUBLE_ARRAY, double_array_value=[0.05, 0.0])
+        assert not _set_parameter(probe, "left_arm_offset", overlap)  # the arms would overlap
+        good = ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=3.0)
+        assert _set_parameter(probe, "filter.bandwidth_hz", good)
+        assert _get_parameter(probe, "filter.bandwidth_hz").double_value == pytest.approx(3.0)
+        reset = probe.call(Trigger, "/estimator_node/reset", Trigger.Request())
+        assert reset.success
+
+
+def test_contact_point_input_mode(probe: Probe, tmp_path: Path) -> None:
+    sc = scenario(duration_s=2.0)
+    traj = trajectory(sc, CONFIG.geometry.left_arm_offset_m)
+    truth = ground_truth(traj, CONFIG)
+    with start_node(NODE, ros_args({"input_mode": "point"}), tmp_path / "node.log"):
+        feed = Feed(probe, mode="point")
+        feed.publish(traj.stamps_ns, traj.measured, sc.rate_hz)
+        assert feed.wait_outputs(len(traj.stamps_ns))
+    assert_matches_truth(feed.configs, traj, truth)
+
+
+def test_moving_arms_enter_the_rates(probe: Probe, tmp_path: Path) -> None:
+    moving = ((SineTerm(0.3, 0.5),), (SineTerm(0.2, 0.4, 0.7),))
+    sc = scenario(duration_s=2.5, offset_accel_terms=moving)
+    traj = trajectory(sc, CONFIG.geometry.left_arm_offset_m)
+    truth = ground_truth(traj, CONFIG)
+    fixed = ground_truth(
+        trajectory(scenario(duration_s=2.5), CONFIG.geometry.left_arm_offset_m), CONFIG
+    )  # what ignoring the motion would give
+    assert np.abs(truth.l_rate - fixed.l_rate).max() > 0.05, "the test motion must matter"
+    with start_node(NODE, ros_args(), tmp_path / "node.log"):
+        feed = Feed(probe, offset=True)
+        feed.publish(traj.stamps_ns, traj.measured, sc.rate_hz, offsets=traj.offset)
+        assert feed.wait_outputs(len(traj.stamps_ns) - 2)
+    assert_matches_truth(feed.configs[5:], traj, truth, warmup_s=0.5, tol=(2e-4, 3e-2, 0.8))
+
+
+def test_bad_parameter_file_is_refused_with_a_clear_message(tmp_path: Path) -> None:
+    params = tmp_path / "bad.yaml"
+    params.write_text("estimator_node:\n  ros__parameters:\n    arm_radius: -0.5\n")
+    log = tmp_path / "node.log"
+    with start_node(NODE, ros_args(params_file=params), log) as process:
+        process.wait(30)
+    assert process.returncode == 2
+    text = log.read_text()
+    assert "arm_radius" in text and "Traceback" not in text
