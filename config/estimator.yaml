@@ -6,6 +6,7 @@ estimator_node:
     # Geometry (paper Fig. 3). The base frame is the right arm's frame.
     arm_radius: 0.06                # r_a, both arms (m)
     left_arm_offset: [-0.6, 0.0]    # (x_rl, y_rl): left arm centre in the base frame (m)
+    left_arm_offset_source: auto    # auto, parameter or topic (arms/left_offset)
     link_lengths: [0.9, 0.8]        # (a1, a2) (m)
     input_mode: angle               # angle: JointState contact angles; point: PointStamped contact points
     base_frame_id: base

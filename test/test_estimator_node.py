@@ -87,7 +87,8 @@ class Feed:
             for side in range(2):
                 if skip is None or not skip(i, side):
                     self.pubs[side].publish(self.message(side, int(stamps_ns[i]), float(angles[i][side])))
-            self.probe.executor.spin_once(timeout_sec=0)
+            for _ in range(4):  # keep up with outputs and diagnostics as they come
+                self.probe.executor.spin_once(timeout_sec=0)
             delay = start + (i + 1) / rate_hz - time.monotonic()
             if delay > 0:
                 time.sleep(delay)
@@ -116,16 +117,22 @@ def by_stamp(configs: list[JointTrajectory]) -> dict[int, JointTrajectory]:
 
 
 def assert_matches_truth(configs, traj, truth, warmup_s=0.5, tol=(1e-4, 2e-2, 0.5)):
-    """Positions, velocities, accelerations of every output match the exact truth at its stamp."""
+    """Positions, velocities, accelerations of every output match the exact truth at its stamp.
+
+    Sliding d is measured from the node's reference sample, its first output: the truth's d is
+    re-referenced to that sample (eq. 12 is a difference, so d_ref(i) = d(i) - d(ref)).
+    """
     index = {int(s): i for i, s in enumerate(traj.stamps_ns)}
     t0 = int(traj.stamps_ns[0])
+    d_ref = truth.d[index[stamp_to_ns(configs[0].header.stamp)]]
     checked = 0
     for msg in configs:
         stamp = stamp_to_ns(msg.header.stamp)
         i = index[stamp]
         assert list(msg.joint_names) == list(JOINT_NAMES)
         point = msg.points[0]
-        expected_pos = [*traj.theta[i], *truth.l[i], *truth.d[i], traj.theta[i, 1] - traj.theta[i, 0]]
+        d = truth.d[i] - d_ref
+        expected_pos = [*traj.theta[i], *truth.l[i], *d, traj.theta[i, 1] - traj.theta[i, 0]]
         np.testing.assert_allclose(point.positions, expected_pos, atol=tol[0])
         if stamp - t0 < warmup_s * 1e9:
             continue
@@ -204,7 +211,7 @@ def test_stale_stream_then_recovery(probe: Probe, tmp_path: Path) -> None:
         seen_stale = []
 
         def skip(i: int, side: int) -> bool:
-            if i in (200, 399):
+            if side == 0 and i in (200, 399):
                 status = feed.latest_status("tactile inputs")
                 seen_stale.append(status is not None and status.level == DiagnosticStatus.STALE)
             return side == 1 and i in stall
@@ -269,7 +276,7 @@ def test_singular_passage_publishes_nothing_and_says_why(probe: Probe, tmp_path:
     assert set(stamps[margin > 0.06].tolist()) <= out
     assert levels == [DiagnosticStatus.ERROR, DiagnosticStatus.OK]
     assert int(values(feed.latest_status("geometry"))["samples singular"]) >= int(np.sum(margin < 0.045))
-    assert "singular" in (tmp_path / "node.log").read_text().lower()
+    assert "no configuration for" in (tmp_path / "node.log").read_text()  # the throttled log line says why
 
 
 def test_slip_off_is_published_with_a_warning(probe: Probe, tmp_path: Path) -> None:
@@ -351,11 +358,11 @@ def test_moving_arms_enter_the_rates(probe: Probe, tmp_path: Path) -> None:
         trajectory(scenario(duration_s=2.5), CONFIG.geometry.left_arm_offset_m), CONFIG
     )  # what ignoring the motion would give
     assert np.abs(truth.l_rate - fixed.l_rate).max() > 0.05, "the test motion must matter"
-    with start_node(NODE, ros_args(), tmp_path / "node.log"):
+    with start_node(NODE, ros_args({"left_arm_offset_source": "topic"}), tmp_path / "node.log"):
         feed = Feed(probe, offset=True)
         feed.publish(traj.stamps_ns, traj.measured, sc.rate_hz, offsets=traj.offset)
         assert feed.wait_outputs(len(traj.stamps_ns) - 2)
-    assert_matches_truth(feed.configs[5:], traj, truth, warmup_s=0.5, tol=(2e-4, 3e-2, 0.8))
+    assert_matches_truth(feed.configs, traj, truth, warmup_s=0.5, tol=(2e-4, 3e-2, 0.8))
 
 
 def test_bad_parameter_file_is_refused_with_a_clear_message(tmp_path: Path) -> None:

@@ -72,6 +72,14 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
         length=2,
     ),
     ParameterSpec(
+        "left_arm_offset_source",
+        "auto",
+        "Where (x_rl, y_rl) comes from: 'parameter' (left_arm_offset, the arms fixed), 'topic' "
+        "(arms/left_offset only: no output until it is known), 'auto' (the parameter until the first "
+        "arms/left_offset message, then the topic; the sliding reference restarts at the switch).",
+        choices=("auto", "parameter", "topic"),
+    ),
+    ParameterSpec(
         "link_lengths", [0.9, 0.8], "Total lengths (a1, a2) of link 1 and link 2 (m).", 1e-3, 100.0, length=2
     ),
     ParameterSpec(
@@ -252,6 +260,8 @@ class EstimatorConfig:
     warmup_ns: int = 200_000_000
     singularity_threshold: float = 0.05
     time_jump_threshold_ns: int = 500_000_000
+    offset_source: str = "auto"
+    stale_timeout_ns: int = 500_000_000
     extra: dict[str, Any] = field(default_factory=dict)
 
 
@@ -292,5 +302,7 @@ def estimator_config(values: Mapping[str, Any]) -> EstimatorConfig:
         warmup_ns=round(full["filter.warmup_s"] * 1e9),
         singularity_threshold=full["singularity_threshold"],
         time_jump_threshold_ns=round(full["time_jump_threshold_s"] * 1e9),
+        offset_source=full["left_arm_offset_source"],
+        stale_timeout_ns=round(full["stale_timeout_s"] * 1e9),
         extra={k: full[k] for k in ("input_mode", "base_frame_id", "stale_timeout_s", "publish_markers")},
     )

@@ -52,6 +52,7 @@ class InputEvent(enum.Enum):
     OUT_OF_ORDER = "out_of_order"
     LATE = "late"
     TIME_JUMP = "time_jump"
+    IGNORED = "ignored"
 
 
 @dataclass(frozen=True)
@@ -183,9 +184,18 @@ class EstimatorPipeline:
         return event, samples
 
     def add_arm_offset(self, stamp_ns: int, x_m: float, y_m: float) -> InputEvent:
-        """Feed one measured left-arm offset (x_rl, y_rl) in the base frame (m)."""
+        """Feed one measured left-arm offset (x_rl, y_rl) in the base frame (m).
+
+        Ignored (and counted) with ``left_arm_offset_source: parameter``. With ``auto``, the first
+        one switches from the parameter to the topic and restarts the sliding reference, since l
+        jumps where the parameter and the measurement disagree.
+        """
+        if self.config.offset_source == "parameter":
+            return self._reject(InputEvent.IGNORED)
         if not (np.isfinite(x_m) and np.isfinite(y_m)):
             return self._reject(InputEvent.NONFINITE)
+        if not self._live_offset:
+            self._reference = None
         statuses = [f.update(stamp_ns, v) for f, v in zip(self._offset_filters, (x_m, y_m), strict=True)]
         if statuses[0] is UpdateStatus.REJECTED_DUPLICATE:
             return self._reject(InputEvent.DUPLICATE)
@@ -280,12 +290,20 @@ class EstimatorPipeline:
         )
 
     def _offset_at(self, stamp_ns: int) -> NDArray[np.float64]:
-        """(offset, rate, accel) rows, shape (3, 2): measured when live, else the fixed parameter."""
+        """(offset, rate, accel) rows, shape (3, 2): measured when live, else the fixed parameter.
+
+        A live offset older than the stale timeout, or not yet known with ``source: topic``, is NaN:
+        the sample is then unusable rather than computed with an offset that may be wrong.
+        """
         if self._live_offset:
+            last = self._offset_filters[0].last_stamp_ns
             states = [f.state_at(stamp_ns) for f in self._offset_filters]
-            if states[0] is not None and states[1] is not None:
+            fresh = last is not None and stamp_ns - last <= self.config.stale_timeout_ns
+            if fresh and states[0] is not None and states[1] is not None:
                 return np.stack(states, axis=-1)
-            return np.full((3, 2), np.nan)  # the offset is live but unknown here: nothing valid comes out
+            return np.full((3, 2), np.nan)
+        if self.config.offset_source == "topic":
+            return np.full((3, 2), np.nan)
         fixed = np.zeros((3, 2))
         fixed[0] = self.config.geometry.left_arm_offset_m
         return fixed
