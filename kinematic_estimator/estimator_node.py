@@ -31,6 +31,7 @@ import rclpy.utilities
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PointStamped
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -92,7 +93,8 @@ class EstimatorNode(Node):
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self._last_receipt_ns: list[int | None] = [None, None]
         self._last_delay_s = [math.nan, math.nan]
-        self._rates = [FrequencyWindow(), FrequencyWindow(), FrequencyWindow()]
+        self._rates = [FrequencyWindow(), FrequencyWindow(), FrequencyWindow()]  # over steady time
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._input_rejects: dict[str, int] = {}
         self._published = 0
         self._positions_only = 0
@@ -134,7 +136,11 @@ class EstimatorNode(Node):
         self._messages = self._make_message_builder()
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self._reset_srv = self.create_service(Trigger, "~/reset", self._on_reset)
-        self._diag_timer = self.create_timer(self._values["diagnostics_period_s"], self._publish_diagnostics)
+        # Diagnostics run on the steady clock: they must keep coming when the inputs (and, with
+        # use_sim_time, the clock) stop, since that is exactly when they matter.
+        self._diag_timer = self.create_timer(
+            self._values["diagnostics_period_s"], self._publish_diagnostics, clock=self._steady
+        )
 
     # -- inputs ----------------------------------------------------------------------------
     def _on_tactile(self, side: Side, msg: JointState | PointStamped) -> None:
@@ -166,9 +172,10 @@ class EstimatorNode(Node):
     def _on_offset(self, msg: PointStamped) -> None:
         self._rates[2].event()
         stamp_ns = conversions.stamp_to_ns(msg.header.stamp)
-        event = self._pipeline.add_arm_offset(stamp_ns, msg.point.x, msg.point.y)
+        event, samples = self._pipeline.add_arm_offset(stamp_ns, msg.point.x, msg.point.y)
         if event is not InputEvent.QUEUED:
             self._count_reject(f"offset_{event.value}", f"arms/left_offset rejected: {event.value}")
+        self._publish(samples)
 
     def _count_reject(self, reason: str, log_line: str) -> None:
         self._input_rejects[reason] = self._input_rejects.get(reason, 0) + 1
@@ -241,12 +248,12 @@ class EstimatorNode(Node):
         timeout_ns = self._values["stale_timeout_s"] * 1e9
         for side in (Side.RIGHT, Side.LEFT):
             name, last = _SIDES[side], self._last_receipt_ns[side]
-            status.add(f"{name} rate (Hz)", self._rates[side].tick(now_ns))
+            status.add(f"{name} rate (Hz)", self._rates[side].tick(self._steady.now().nanoseconds))
             status.add(f"{name} stamp delay (s)", self._last_delay_s[side])
             if last is None or now_ns - last > timeout_ns:
                 status.merge(DiagnosticStatus.STALE, f"{name} input stale")
         status.add("left_arm_offset source", "topic" if self._pipeline.uses_live_offset else "parameter")
-        status.add("left_arm_offset rate (Hz)", self._rates[2].tick(now_ns))
+        status.add("left_arm_offset rate (Hz)", self._rates[2].tick(self._steady.now().nanoseconds))
         status.add_all(sorted((f"rejected {k}", v) for k, v in self._input_rejects.items()))
         status.add_all(sorted((f"rejected {k}", v) for k, v in self._pipeline.counters.rejected.items()))
         if self._input_rejects or self._pipeline.counters.rejected:

@@ -9,8 +9,10 @@ into the bag), ``playback_duration`` (s of bag time, 0 = to the end), ``topics``
 empty = all), ``delay`` (s of wall time before the first message), ``publish_clock``
 (rosgraph_msgs/Clock on ``/clock`` at ``clock_rate_hz``, for ``use_sim_time``), ``qos_reliability``
 (``reliable`` by default, so nothing is lost on loopback, or ``best_effort``), ``qos_depth``,
-``wait_for_subscribers`` (wait until every topic has this many subscribers, up to
-``wait_timeout``, before playing).
+``wait_for_subscribers`` (wait until every replayed topic that has messages has this many
+subscriptions matched by DDS -- the publication-matched event, not the graph count, which can run
+ahead of the match and lose the first messages -- up to ``wait_timeout``, before playing). /clock
+ticks at ``clock_rate_hz`` of bag time, between messages too, never past the message due next.
 
 Services ``~/pause`` and ``~/resume`` (std_srvs/Trigger). Standard ``--ros-args -r`` remaps apply to
 the recorded topic names. Exits 0 at the end (unless looping); a bag it cannot read ends it with a
@@ -78,6 +80,9 @@ PARAMETERS: dict[str, ReplayParameter] = {
     "qos_depth": ReplayParameter(1000, "Keep-last depth of every publisher.", 1, 100000),
     "wait_for_subscribers": ReplayParameter(0, "Before playing, wait until every topic has this many.", 0, 100),
     "wait_timeout": ReplayParameter(10.0, "Longest wait (s) for wait_for_subscribers.", 0.0, 3600.0),
+    "start_paused": ReplayParameter(
+        False, "Create the publishers, then wait for ~/resume (ros2 bag play --start-paused)."
+    ),
 }
 
 
@@ -94,7 +99,8 @@ class ReplayNode(Node):
         if not self._p["bag"]:
             raise ValueError("parameter 'bag' is required: --ros-args -p bag:=PATH")
         self._resume = threading.Event()
-        self._resume.set()
+        if not self._p["start_paused"]:
+            self._resume.set()
         self._pause_srv = self.create_service(Trigger, "~/pause", self._on_pause)
         self._resume_srv = self.create_service(Trigger, "~/resume", self._on_resume)
         self._clock_pub = self.create_publisher(Clock, "/clock", 10) if self._p["publish_clock"] else None
@@ -163,9 +169,9 @@ class ReplayNode(Node):
             self._replay_publishers[topic.name] = self._publisher(msg_class, topic.name, qos)
         if not self._replay_publishers:
             raise BagError(f"{self._p['bag']}: no topic of a known message type to replay")
+        count = sum(t.message_count for t in reader.info.topics if t.name in self._replay_publishers)
         self.get_logger().info(
-            f"replaying {reader.info.message_count} messages on {', '.join(sorted(self._replay_publishers))} "
-            f"at rate {self._p['rate']}"
+            f"replaying {count} messages on {', '.join(sorted(self._replay_publishers))} at rate {self._p['rate']}"
         )
 
     def _publisher(self, msg_class: type, topic: str, qos: QoSProfile) -> Publisher:
@@ -355,7 +361,11 @@ def main(args: list[str] | None = None) -> int:
             node.get_logger().info(f"done: {node.published} messages replayed")
         else:  # shut down by SIGINT/SIGTERM: /rosout is gone, the log would fail
             print(f"{NODE_NAME}: interrupted after {node.published} messages", file=sys.stderr)
-    except (ValueError, rclpy.exceptions.InvalidParameterValueException) as exc:
+    except (
+        ValueError,
+        rclpy.exceptions.InvalidParameterValueException,
+        rclpy.exceptions.InvalidParameterTypeException,  # e.g. topics:=/a instead of topics:=[/a]
+    ) as exc:
         print(f"{NODE_NAME}: {exc}", file=sys.stderr)
         status = 2
     except BagError as exc:

@@ -163,7 +163,7 @@ def _parser() -> argparse.ArgumentParser:
     p = sub.add_parser("echo", help="print messages as YAML (like ros2 topic echo), from a bag or a live topic")
     p.add_argument("target", help="a bag (directory or .mcap) or a live topic name")
     p.add_argument("--topic", help="bag only: the topic to print (default: all)")
-    p.add_argument("--field", help="print only this field, e.g. points.0.positions")
+    p.add_argument("--field", help="print only this field, e.g. header.stamp")
     p.add_argument("--csv", action="store_true", help="one comma-separated line per message")
     p.add_argument("--once", action="store_true", help="print the first message and exit")
     p.add_argument("--timeout", type=float, default=10.0, help="live only: wait this long for the topic (s)")

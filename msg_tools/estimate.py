@@ -107,7 +107,7 @@ def _inputs(
 def _online(pipeline: EstimatorPipeline, inputs: Iterable[_Input]) -> Iterator[FilteredSample]:
     for item in inputs:
         if item.side is None:
-            pipeline.add_arm_offset(item.stamp_ns, *item.values)
+            yield from pipeline.add_arm_offset(item.stamp_ns, *item.values)[1]
             continue
         _event, samples = pipeline.add_angle(item.side, item.stamp_ns, *item.values)
         yield from samples

@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 import rclpy
+from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
@@ -81,6 +82,7 @@ class Probe:
         self.executor = SingleThreadedExecutor()
         self.executor.add_node(self.node)
         self.received: dict[str, list[Any]] = {}
+        self._matched: dict[Any, int] = {}
 
     def subscribe(self, msg_type: type, topic: str, qos: QoSProfile = RELIABLE) -> list[Any]:
         """Collect every message on ``topic`` into the returned list."""
@@ -89,7 +91,21 @@ class Probe:
         return bucket
 
     def publisher(self, msg_type: type, topic: str, qos: QoSProfile = RELIABLE):
-        return self.node.create_publisher(msg_type, topic, qos)
+        """A publisher whose DDS matches are tracked (see :meth:`wait_matched`)."""
+        holder: list[Any] = []
+        callbacks = PublisherEventCallbacks(
+            matched=lambda info: self._matched.__setitem__(holder[0], info.current_count)
+        )
+        publisher = self.node.create_publisher(msg_type, topic, qos, event_callbacks=callbacks)
+        holder.append(publisher)
+        self._matched[publisher] = 0
+        return publisher
+
+    def wait_matched(self, publishers: Sequence[Any], timeout_s: float = 15.0) -> None:
+        """Wait for DDS's matched event on every publisher: the graph's subscription count can run
+        ahead of the match, and what is published in between is lost to that subscription."""
+        ok = self.spin_until(lambda: all(self._matched.get(p, 0) > 0 for p in publishers), timeout_s)
+        assert ok, "the node under test never matched our publishers (did it start?)"
 
     def spin_until(self, condition: Callable[[], bool], timeout_s: float) -> bool:
         """Spin until ``condition()`` or the timeout; returns whether the condition held."""

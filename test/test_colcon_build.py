@@ -28,6 +28,7 @@ def _copy_tracked_tree(destination: Path) -> None:
     files = subprocess.run(
         ["git", "ls-files", "-co", "--exclude-standard"], cwd=ROOT, check=True, capture_output=True, text=True
     ).stdout.split()
+    destination.mkdir(parents=True)
     archive = destination.parent / "src.tar"
     with tarfile.open(archive, "w") as tar:
         for name in files:

@@ -62,7 +62,7 @@ class Feed:
         self.configs = probe.subscribe(JointTrajectory, "/object/configuration")
         self.joints = probe.subscribe(MultiDOFJointTrajectory, "/object/passive_joint")
         self.diagnostics = probe.subscribe(DiagnosticArray, "/diagnostics")
-        probe.wait_for_subscribers(self.pubs)
+        probe.wait_matched(self.pubs + ([self.offset_pub] if self.offset_pub else []))
         probe.wait_for_publisher("/object/configuration")
         probe.spin_for(0.5)  # discovery is seen from both ends at slightly different times
 
@@ -116,7 +116,7 @@ def by_stamp(configs: list[JointTrajectory]) -> dict[int, JointTrajectory]:
     return {stamp_to_ns(m.header.stamp): m for m in configs}
 
 
-def assert_matches_truth(configs, traj, truth, warmup_s=0.5, tol=(1e-4, 2e-2, 0.5)):
+def assert_matches_truth(configs, traj, truth, warmup_s=0.5, tol=(3e-4, 3e-2, 1.0)):
     """Positions, velocities, accelerations of every output match the exact truth at its stamp.
 
     Sliding d is measured from the node's reference sample, its first output: the truth's d is

@@ -21,6 +21,7 @@ import pytest
 import sympy as sp
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
 
 from kinematic_estimator.core import kinematics as km
 from kinematic_estimator.core.kinematics import ArmGeometry, Validity
@@ -590,3 +591,31 @@ def test_good_geometry_is_accepted() -> None:
     km.check_geometry(0.06, (-0.6, 0.0), (0.5, 0.5))
     with pytest.raises(AttributeError):
         V_GEOMETRY.arm_radius_m = 1.0  # type: ignore[misc]
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    theta=arrays(np.float64, 2, elements=st.floats(-4.0, 4.0)),
+    rates=arrays(np.float64, 4, elements=st.floats(-3.0, 3.0)),
+    offset=arrays(np.float64, 6, elements=st.floats(-0.2, 0.2)),
+    degenerate=st.sampled_from(["none", "singular", "nan_rate", "inf_offset"]),
+)
+def test_solve_one_equals_batch_solve(theta, rates, offset, degenerate) -> None:
+    """The scalar fast path (the node's) gives the batch path's numbers, flags and NaNs exactly."""
+    geometry = km.ArmGeometry(0.06, (-0.6, 0.0), (0.9, 0.8))
+    theta_rate, theta_accel = rates[:2].copy(), rates[2:]
+    live_offset = offset[:2] + np.array([-0.6, 0.0])
+    if degenerate == "singular":
+        theta = np.array([theta[0], theta[0] + np.pi])
+    elif degenerate == "nan_rate":
+        theta_rate[1] = np.nan
+    elif degenerate == "inf_offset":
+        live_offset = np.array([np.inf, 0.0])
+    ref_theta, ref_l = np.array([2.0, 1.1]), np.array([0.3, 0.3])
+    args = (theta, theta_rate, theta_accel, geometry, ref_theta, ref_l, 0.05, live_offset, offset[2:4], offset[4:])
+    batch = km.solve(*args)
+    one = km.solve_one(*(a.tolist() if isinstance(a, np.ndarray) else a for a in args))
+    for name, expected in vars(batch).items():
+        actual = getattr(one, name)
+        assert np.shape(actual) == np.shape(expected), name
+        np.testing.assert_allclose(actual, expected, rtol=1e-12, atol=1e-12, equal_nan=True, err_msg=name)

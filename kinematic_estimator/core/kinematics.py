@@ -21,6 +21,8 @@ and :func:`validity_flags` says why, per sample (see :class:`Validity`).
 from __future__ import annotations
 
 import enum
+import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -45,6 +47,7 @@ __all__ = [
     "sliding_displacement",
     "sliding_rate",
     "solve",
+    "solve_one",
     "validity_flags",
 ]
 
@@ -401,6 +404,96 @@ def solve(
             singularity_margin=singularity_margin(theta_checked),
         )
     return solution
+
+
+def solve_one(
+    theta: Sequence[float],
+    theta_rate: Sequence[float],
+    theta_accel: Sequence[float],
+    geometry: ArmGeometry,
+    theta_ref: Sequence[float],
+    l_ref: Sequence[float],
+    singularity_threshold: float,
+    left_arm_offset_m: Sequence[float] | None = None,
+    left_arm_offset_rate: Sequence[float] = (0.0, 0.0),
+    left_arm_offset_accel: Sequence[float] = (0.0, 0.0),
+) -> KinematicsSolution:
+    """:func:`solve` for one sample, in plain float arithmetic: the same numbers, ~10x faster.
+
+    The node solves one sample per message, where numpy's per-call overhead would dominate; the
+    batch :func:`solve` serves bags. Same arguments (each a pair of floats) and result (arrays of
+    shape (2,)); eqs. 11, 15, 18 solved by Cramer's rule as in :func:`link_lengths`.
+    """
+    offset = geometry.left_arm_offset_m if left_arm_offset_m is None else left_arm_offset_m
+    inputs = (*theta, *theta_rate, *theta_accel, *offset, *left_arm_offset_rate, *left_arm_offset_accel)
+    if not all(math.isfinite(v) for v in inputs):
+        return _unusable_one(Validity.NONFINITE_INPUT, math.nan)
+    r = geometry.arm_radius_m
+    (t1, t2), (w1, w2), (a1, a2) = theta, theta_rate, theta_accel
+    s1, s2, c1, c2 = math.sin(t1), math.sin(t2), math.cos(t1), math.cos(t2)
+    det = s2 * c1 - s1 * c2
+    margin = abs(math.sin(t1 - t2))
+    if not margin >= singularity_threshold or det == 0.0:
+        return _unusable_one(Validity.SINGULAR, margin)
+
+    def solve_a(rhs_x: float, rhs_y: float) -> tuple[float, float]:  # eq. 11's matrix, inverted
+        return (-c2 * rhs_x - s2 * rhs_y) / det, (c1 * rhs_x + s1 * rhs_y) / det
+
+    def b_times(u1: float, u2: float) -> tuple[float, float]:  # eq. 15's matrix B
+        return (
+            (r * s1 + l1 * c1) * u1 + (-r * s2 + l2 * c2) * u2,
+            (-r * c1 + l1 * s1) * u1 + (r * c2 + l2 * s2) * u2,
+        )
+
+    l1, l2 = solve_a(-(offset[0] - r * (c1 - c2)), -(offset[1] - r * (s1 - s2)))  # eq. 11
+    bx, by = b_times(w1, w2)
+    v1, v2 = solve_a(-(bx + left_arm_offset_rate[0]), -(by + left_arm_offset_rate[1]))  # eq. 15
+    k1, k2, q1, q2 = 2.0 * w1 * v1, 2.0 * w2 * v2, w1 * w1, w2 * w2
+    bx, by = b_times(a1, a2)
+    rhs_x = c1 * k1 + c2 * k2 + (r * c1 - l1 * s1) * q1 + (-r * c2 - l2 * s2) * q2 + bx + left_arm_offset_accel[0]
+    rhs_y = s1 * k1 + s2 * k2 + (r * s1 + l1 * c1) * q1 + (-r * s2 + l2 * c2) * q2 + by + left_arm_offset_accel[1]
+    g1, g2 = solve_a(-rhs_x, -rhs_y)  # eq. 18
+    flags = _flags_one(l1, l2, geometry.link_lengths_m)
+    j11, j21 = -r * s1 - l1 * c1, r * c1 - l1 * s1  # eq. 14's matrix, first column
+    return KinematicsSolution(
+        l=np.array((l1, l2)),
+        l_rate=np.array((v1, v2)),
+        l_accel=np.array((g1, g2)),
+        d=np.array((l1 - l_ref[0] + r * (t1 - theta_ref[0]), l2 - l_ref[1] - r * (t2 - theta_ref[1]))),  # eq. 12
+        d_rate=np.array((v1 + r * w1, v2 - r * w2)),  # eq. 16
+        d_accel=np.array((g1 + r * a1, g2 - r * a2)),  # eq. 19
+        p3=np.array((r * c1 - l1 * s1, r * s1 + l1 * c1)),  # eq. 7
+        p3_rate=np.array((j11 * w1 - s1 * v1, j21 * w1 + c1 * v1)),  # eq. 14
+        p3_accel=np.array(  # eq. 17
+            (
+                j11 * a1 - s1 * g1 + (-r * c1 + l1 * s1) * q1 - 2.0 * c1 * w1 * v1,
+                j21 * a1 + c1 * g1 + (-r * s1 - l1 * c1) * q1 - 2.0 * s1 * w1 * v1,
+            )
+        ),
+        q3=np.array(t2 - t1),
+        flags=np.array(flags, dtype=np.int64),
+        singularity_margin=np.array(margin),
+    )
+
+
+def _flags_one(l1: float, l2: float, link_lengths_m: Sequence[float]) -> int:
+    flags = Validity.NEGATIVE_LENGTH if (l1 < 0.0 or l2 < 0.0) else Validity.VALID
+    if l1 > link_lengths_m[0]:
+        flags |= Validity.SLIPPING_OFF_1
+    if l2 > link_lengths_m[1]:
+        flags |= Validity.SLIPPING_OFF_2
+    return int(flags)
+
+
+def _unusable_one(flag: Validity, margin: float) -> KinematicsSolution:
+    nan2 = np.full(2, np.nan)
+    return KinematicsSolution(
+        **{name: nan2.copy() for name in ("l", "l_rate", "l_accel", "d", "d_rate", "d_accel", "p3", "p3_rate")},
+        p3_accel=nan2.copy(),
+        q3=np.array(np.nan),
+        flags=np.array(int(flag), dtype=np.int64),
+        singularity_margin=np.array(margin),
+    )
 
 
 def _pair(x: ArrayLike, y: ArrayLike) -> FloatArray:

@@ -132,6 +132,7 @@ class EstimatorPipeline:
         self._newest_ns: int | None = None
         self._filter_start_ns: list[int | None] = [None, None]
         self._pending_ns: collections.deque[int] = collections.deque()
+        self._newest_pair_ns: int | None = None
         self._reference: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
 
     @property
@@ -183,26 +184,28 @@ class EstimatorPipeline:
             samples.extend(self._on_pair(pair))
         return event, samples
 
-    def add_arm_offset(self, stamp_ns: int, x_m: float, y_m: float) -> InputEvent:
+    def add_arm_offset(self, stamp_ns: int, x_m: float, y_m: float) -> tuple[InputEvent, list[FilteredSample]]:
         """Feed one measured left-arm offset (x_rl, y_rl) in the base frame (m).
 
         Ignored (and counted) with ``left_arm_offset_source: parameter``. With ``auto``, the first
         one switches from the parameter to the topic and restarts the sliding reference, since l
-        jumps where the parameter and the measurement disagree.
+        jumps where the parameter and the measurement disagree. While the offset is live, a
+        sample is due only once the offset is known up to its time (the offset is a third input
+        of the pairing), so its samples are returned here as they become due.
         """
         if self.config.offset_source == "parameter":
-            return self._reject(InputEvent.IGNORED)
+            return self._reject(InputEvent.IGNORED), []
         if not (np.isfinite(x_m) and np.isfinite(y_m)):
-            return self._reject(InputEvent.NONFINITE)
+            return self._reject(InputEvent.NONFINITE), []
         if not self._live_offset:
             self._reference = None
         statuses = [f.update(stamp_ns, v) for f, v in zip(self._offset_filters, (x_m, y_m), strict=True)]
         if statuses[0] is UpdateStatus.REJECTED_DUPLICATE:
-            return self._reject(InputEvent.DUPLICATE)
+            return self._reject(InputEvent.DUPLICATE), []
         if statuses[0] is UpdateStatus.REJECTED_OUT_OF_ORDER:
-            return self._reject(InputEvent.OUT_OF_ORDER)
+            return self._reject(InputEvent.OUT_OF_ORDER), []
         self._live_offset = True
-        return InputEvent.QUEUED
+        return InputEvent.QUEUED, self._release()
 
     def flush(self) -> list[FilteredSample]:
         """Emit the samples still held back by the fixed lag (end of a bag), smoothed as far as possible."""
@@ -218,6 +221,8 @@ class EstimatorPipeline:
         """
         if not samples:
             return []
+        if len(samples) == 1:
+            return self._solve_one(samples[0])
         stacked = {name: np.stack([getattr(s, name) for s in samples]) for name in _ARRAY_FIELDS}
         theta_ref, l_ref = self._reference if self._reference is not None else (stacked["theta"], stacked["theta"])
         solution = kinematics.solve(
@@ -235,6 +240,28 @@ class EstimatorPipeline:
         if self._reference is None:
             solution = self._take_reference(stacked["theta"], solution)
         estimates = [ObjectEstimate(s, _row(solution, i)) for i, s in enumerate(samples)]
+        self._count(estimates)
+        return estimates
+
+    def _solve_one(self, sample: FilteredSample) -> list[ObjectEstimate]:
+        """The node's case: one sample, plain-float kinematics (same numbers as the batch path)."""
+        theta_ref, l_ref = self._reference if self._reference is not None else (sample.theta, sample.theta)
+        solution = kinematics.solve_one(
+            sample.theta.tolist(),
+            sample.theta_rate.tolist(),
+            sample.theta_accel.tolist(),
+            self.config.geometry,
+            theta_ref.tolist(),
+            l_ref.tolist(),
+            self.config.singularity_threshold,
+            left_arm_offset_m=sample.offset.tolist(),
+            left_arm_offset_rate=sample.offset_rate.tolist(),
+            left_arm_offset_accel=sample.offset_accel.tolist(),
+        )
+        if self._reference is None:
+            solution = self._take_reference(sample.theta[None], _batch_of_one(solution))
+            solution = _row(solution, 0)
+        estimates = [ObjectEstimate(sample, solution)]
         self._count(estimates)
         return estimates
 
@@ -260,12 +287,34 @@ class EstimatorPipeline:
                 self._filter_start_ns[side] = stamp_ns
                 self.counters.filter_restarts += 1
         self._pending_ns.append(pair.stamp_ns)
+        self._newest_pair_ns = pair.stamp_ns
+        samples.extend(self._release())
+        return samples
+
+    def _release(self) -> list[FilteredSample]:
+        """The pending samples now due: older than the fixed lag, and covered by a live offset.
+
+        A sample waits for the offset at most the stale timeout; then it goes out with whatever the
+        offset filter knows (NaN, so unusable, if the offset is stale by then).
+        """
+        newest = self._newest_pair_ns
+        if newest is None:
+            return []
         lag_ns = round(self.config.filter.fixed_lag_s * 1e9)
-        while self._pending_ns and self._pending_ns[0] <= pair.stamp_ns - lag_ns:
+        samples: list[FilteredSample] = []
+        while self._pending_ns and self._pending_ns[0] <= newest - lag_ns:
+            stamp_ns = self._pending_ns[0]
+            if self._live_offset and not self._offset_covers(stamp_ns, newest):
+                break
             sample = self._sample_at(self._pending_ns.popleft())
             if sample is not None:
                 samples.append(sample)
         return samples
+
+    def _offset_covers(self, stamp_ns: int, newest_ns: int) -> bool:
+        last = self._offset_filters[0].last_stamp_ns
+        waited_too_long = stamp_ns < newest_ns - self.config.stale_timeout_ns
+        return waited_too_long or (last is not None and last >= stamp_ns)
 
     def _is_gap(self, stamp_ns: int) -> bool:
         last = self._filters[0].last_stamp_ns
@@ -333,6 +382,10 @@ _ARRAY_FIELDS = ("theta", "theta_rate", "theta_accel", "offset", "offset_rate", 
 
 def _row(solution: kinematics.KinematicsSolution, index: int) -> kinematics.KinematicsSolution:
     return kinematics.KinematicsSolution(**{k: v[index] for k, v in vars(solution).items()})
+
+
+def _batch_of_one(solution: kinematics.KinematicsSolution) -> kinematics.KinematicsSolution:
+    return kinematics.KinematicsSolution(**{k: np.asarray(v)[None] for k, v in vars(solution).items()})
 
 
 def _replace(solution: kinematics.KinematicsSolution, **changes: NDArray[np.float64]) -> kinematics.KinematicsSolution:

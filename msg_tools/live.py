@@ -1,0 +1,376 @@
+"""Live topic tools for installs with rclpy but without ros2cli: ``record`` and ``echo``.
+
+:func:`record` is a small ``ros2 bag record``: a node ``msg_tools_record`` waits for each topic to
+have a publisher (the graph is polled every 0.5 s, so topics that appear later are picked up),
+subscribes to it raw -- the serialised bytes as received -- with a QoS adapted to the publishers
+the way rosbag2 adapts it (reliable only if every publisher is reliable, transient-local only if
+every publisher is), and writes each message into a :class:`~msg_tools.bag.BagWriter` with the
+node clock's receipt time as log time, the publisher's source timestamp as publish time, and the
+publishers' offered QoS in the topic metadata. It stops at SIGINT/SIGTERM, after ``duration_s`` or
+after ``count`` messages in all, and always closes the bag (``metadata.yaml`` written).
+
+:func:`echo_topic` is ``ros2 topic echo``: it waits for the topic's type, subscribes best-effort
+(which matches reliable and best-effort publishers alike) and prints every message as YAML
+followed by ``---``, or as one CSV line.
+
+Both run their node in a private :class:`rclpy.context.Context`, so they neither need nor disturb
+an ``rclpy.init()`` of the caller, and install their own SIGINT/SIGTERM handlers (main thread only)
+for a clean stop. DDS discovery follows the environment (``ROS_DOMAIN_ID``,
+``ROS_AUTOMATIC_DISCOVERY_RANGE``).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import functools
+import signal
+import sys
+import threading
+import time
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from msg_tools.bag import BagWriter
+from msg_tools.errors import UnknownMessageTypeError
+from msg_tools.typesupport import get_message_class, message_definition, normalize_type_name
+from msg_tools.yaml_echo import get_field, message_to_csv_row, message_to_yaml
+
+__all__ = ["absolute_topic", "echo_topic", "format_offered_qos", "record"]
+
+RECORD_NODE_NAME = "msg_tools_record"
+ECHO_NODE_NAME = "msg_tools_echo"
+GRAPH_POLL_S = 0.5
+"""How often :func:`record` looks for topics that have not appeared yet."""
+RECORD_DEPTH = 1000
+_SPIN_S = 0.1
+
+
+def absolute_topic(name: str) -> str:
+    """``name`` with a leading ``/`` (relative names resolve in the root namespace)."""
+    name = name.strip()
+    return name if name.startswith("/") else "/" + name
+
+
+# --------------------------------------------------------------------------------------------
+# Shared: a private rclpy context, signal handling
+# --------------------------------------------------------------------------------------------
+
+
+@contextlib.contextmanager
+def _stop_on_signals() -> Iterator[threading.Event]:
+    """An event set by SIGINT/SIGTERM for the duration of the block (handlers restored after)."""
+    stop = threading.Event()
+    if threading.current_thread() is not threading.main_thread():
+        yield stop
+        return
+    previous = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+    for sig in previous:
+        signal.signal(sig, lambda _signum, _frame: stop.set())
+    try:
+        yield stop
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
+@contextlib.contextmanager
+def _ros_node(name: str) -> Iterator[tuple[Any, Any]]:
+    """(node, executor) in a private rclpy context, torn down at the end of the block."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+
+    context = rclpy.Context()
+    rclpy.init(args=[], context=context)
+    node = executor = None
+    try:
+        node = rclpy.create_node(name, context=context, start_parameter_services=False)
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(node)
+        yield node, executor
+    finally:
+        if executor is not None:
+            executor.shutdown(timeout_sec=1.0)
+        if node is not None:
+            node.destroy_node()
+        context.try_shutdown()
+
+
+def _graph_types(node: Any, topic: str) -> list[str]:
+    """The type names the graph knows for ``topic`` (empty if it has not appeared)."""
+    for name, types in node.get_topic_names_and_types():
+        if name == topic:
+            return list(types)
+    return []
+
+
+def _resolvable_type(types: Sequence[str]) -> tuple[str, type] | None:
+    """The first of ``types`` whose Python message class imports here, with that class."""
+    for type_name in types:
+        try:
+            return normalize_type_name(type_name), get_message_class(type_name)
+        except UnknownMessageTypeError:
+            continue
+    return None
+
+
+# --------------------------------------------------------------------------------------------
+# QoS
+# --------------------------------------------------------------------------------------------
+
+
+def _duration(value: Any) -> dict[str, int]:
+    nanoseconds = int(value.nanoseconds)
+    return {"sec": nanoseconds // 1_000_000_000, "nsec": nanoseconds % 1_000_000_000}
+
+
+def _profile_dict(qos: Any) -> dict[str, Any]:
+    """One QoS profile as rosbag2 (metadata version 9) writes it: enums by name, durations sec/nsec."""
+    return {
+        "history": qos.history.name.lower(),
+        "depth": int(qos.depth),
+        "reliability": qos.reliability.name.lower(),
+        "durability": qos.durability.name.lower(),
+        "deadline": _duration(qos.deadline),
+        "lifespan": _duration(qos.lifespan),
+        "liveliness": qos.liveliness.name.lower(),
+        "liveliness_lease_duration": _duration(qos.liveliness_lease_duration),
+        "avoid_ros_namespace_conventions": bool(qos.avoid_ros_namespace_conventions),
+    }
+
+
+def format_offered_qos(profiles: Sequence[Any]) -> str:
+    """``offered_qos_profiles`` YAML text of the publishers' QoS profiles ("" if it cannot be made)."""
+    try:
+        return yaml.safe_dump([_profile_dict(qos) for qos in profiles], sort_keys=False) if profiles else ""
+    except (AttributeError, TypeError, ValueError):
+        return ""
+
+
+def _adapted_qos(profiles: Sequence[Any]) -> Any:
+    """The subscription QoS for these publishers, as rosbag2 adapts it (keep-last 1000).
+
+    Reliable only if every publisher is reliable (a reliable subscription does not match a
+    best-effort publisher); transient-local only if every publisher is (so latched messages come).
+    """
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+    reliable = all(p.reliability == ReliabilityPolicy.RELIABLE for p in profiles)
+    latched = bool(profiles) and all(p.durability == DurabilityPolicy.TRANSIENT_LOCAL for p in profiles)
+    return QoSProfile(
+        depth=RECORD_DEPTH,
+        reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE,
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# record
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass
+class _TopicState:
+    """What :func:`record` knows about one requested topic."""
+
+    name: str
+    type: str = ""
+    count: int = 0
+    subscription: Any = None
+    problem: str = ""
+
+
+class _Recorder:
+    """Subscribes to the requested topics as they appear and writes what arrives."""
+
+    def __init__(self, node: Any, writer: BagWriter, topics: Sequence[str], count: int | None) -> None:
+        self.node = node
+        self.writer = writer
+        self.limit = count
+        self.total = 0
+        self.topics = {name: _TopicState(name) for name in topics}
+
+    @property
+    def done(self) -> bool:
+        """True once ``count`` messages have been written."""
+        return self.limit is not None and self.total >= self.limit
+
+    def poll_graph(self) -> None:
+        """Subscribe to every requested topic that now has a publisher of a known type."""
+        for state in self.topics.values():
+            if state.subscription is None:
+                self._try_subscribe(state)
+
+    def _try_subscribe(self, state: _TopicState) -> None:
+        types = _graph_types(self.node, state.name)
+        publishers = self.node.get_publishers_info_by_topic(state.name) if types else []
+        if not publishers:
+            return
+        resolved = _resolvable_type(types)
+        if resolved is None:
+            self._warn_once(state, f"not recording {state.name}: its type {', '.join(types)} is not installed here")
+            return
+        type_name, msg_class = resolved
+        profiles = [info.qos_profile for info in publishers]
+        self.writer.add_topic(state.name, type_name, format_offered_qos(profiles), definition=_definition(type_name))
+        callback = functools.partial(self._on_message, state)
+        state.subscription = self.node.create_subscription(
+            msg_class, state.name, callback, _adapted_qos(profiles), raw=True
+        )
+        state.type, state.problem = type_name, ""
+        self.node.get_logger().info(f"recording {state.name} ({type_name})")
+
+    def _warn_once(self, state: _TopicState, text: str) -> None:
+        if text != state.problem:
+            state.problem = text
+            self.node.get_logger().warning(text)
+
+    def _on_message(self, state: _TopicState, data: bytes, info: dict[str, Any]) -> None:
+        if self.done:
+            return
+        log_time = self.node.get_clock().now().nanoseconds
+        publish_time = int(info.get("source_timestamp") or 0) or log_time
+        self.writer.write_raw(state.name, bytes(data), log_time, publish_time)
+        state.count += 1
+        self.total += 1
+
+    def summary(self, path: Path) -> str:
+        """One line: messages per topic."""
+        parts = []
+        for state in self.topics.values():
+            note = "" if state.subscription is not None else f" ({state.problem or 'never appeared'})"
+            parts.append(f"{state.name} {state.count}{note}")
+        return f"recorded {self.total} message{'s' if self.total != 1 else ''} to {path}: " + ", ".join(parts)
+
+
+def _definition(type_name: str) -> str:
+    """The complete ``ros2msg`` definition, or "" when the ``.msg`` files are not installed."""
+    try:
+        return message_definition(type_name)
+    except UnknownMessageTypeError:
+        return ""
+
+
+def _spin_while(executor: Any, keep_going: Any, deadline: float | None) -> None:
+    """Spin until ``keep_going()`` is false or the monotonic ``deadline`` passes."""
+    while keep_going():
+        timeout = _SPIN_S
+        if deadline is not None:
+            timeout = min(timeout, deadline - time.monotonic())
+            if timeout <= 0.0:
+                return
+        executor.spin_once(timeout_sec=timeout)
+
+
+def record(
+    out_bag: str | Path,
+    topics: Sequence[str],
+    duration_s: float | None = None,
+    count: int | None = None,
+    overwrite: bool = False,
+) -> int:
+    """Record ``topics`` into the bag directory ``out_bag``; returns the exit status (0).
+
+    Stops at SIGINT/SIGTERM, after ``duration_s`` seconds, or after ``count`` messages in all,
+    whichever comes first; the bag is closed cleanly in every case. Prints a one-line summary.
+
+    Raises:
+        BagExistsError: ``out_bag`` exists and ``overwrite`` is false.
+        ValueError: no topics, or a non-positive duration or count.
+    """
+    names = list(dict.fromkeys(absolute_topic(t) for t in topics if t.strip()))
+    if not names:
+        raise ValueError("no topics given")
+    if duration_s is not None and duration_s <= 0:
+        raise ValueError(f"duration must be > 0 s, got {duration_s}")
+    if count is not None and count <= 0:
+        raise ValueError(f"count must be > 0, got {count}")
+    deadline = None if duration_s is None else time.monotonic() + duration_s
+    # signal handlers outermost: a second SIGINT while the bag closes does not cut it short
+    with (
+        _stop_on_signals() as stop,
+        BagWriter(out_bag, overwrite=overwrite) as writer,
+        _ros_node(RECORD_NODE_NAME) as (node, executor),
+    ):
+        recorder = _Recorder(node, writer, names, count)
+        recorder.poll_graph()
+        node.create_timer(GRAPH_POLL_S, recorder.poll_graph)
+        _spin_while(executor, lambda: not stop.is_set() and not recorder.done and node.context.ok(), deadline)
+    print(recorder.summary(Path(out_bag)), flush=True)
+    return 0
+
+
+# --------------------------------------------------------------------------------------------
+# echo
+# --------------------------------------------------------------------------------------------
+
+
+def _echo_qos() -> Any:
+    """Best effort, volatile: matches reliable and best-effort, volatile and latched publishers."""
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+    return QoSProfile(depth=100, reliability=ReliabilityPolicy.BEST_EFFORT)
+
+
+def format_message(msg: Any, field_path: str | None, csv: bool) -> str:
+    """What ``ros2 topic echo`` prints for one message: YAML and ``---``, or one CSV line."""
+    if csv:
+        return message_to_csv_row(msg, field_path)
+    return message_to_yaml(msg, field_path) + "---"
+
+
+def _wait_for_type(node: Any, executor: Any, topic: str, timeout_s: float, stop: threading.Event) -> list[str]:
+    """The topic's type names once it appears in the graph, or [] after ``timeout_s``."""
+    deadline = time.monotonic() + timeout_s
+    while not stop.is_set():
+        types = _graph_types(node, topic)
+        if types or time.monotonic() >= deadline:
+            return types
+        executor.spin_once(timeout_sec=min(_SPIN_S, max(deadline - time.monotonic(), 0.0)))
+    return []
+
+
+def echo_topic(
+    topic: str, field: str | None = None, csv: bool = False, once: bool = False, timeout_s: float = 10.0
+) -> int:
+    """Print the messages of a live ``topic`` like ``ros2 topic echo``; returns the exit status.
+
+    Waits up to ``timeout_s`` for the topic to appear; exit status 1 with a one-line message on
+    stderr if it does not, or if its type is not installed here. Runs until SIGINT/SIGTERM, or
+    until the first message with ``once``.
+
+    Raises:
+        FieldPathError: ``field`` does not name a field of the topic's type.
+    """
+    name = absolute_topic(topic)
+    with _stop_on_signals() as stop, _ros_node(ECHO_NODE_NAME) as (node, executor):
+        types = _wait_for_type(node, executor, name, timeout_s, stop)
+        if stop.is_set():
+            return 0
+        if not types:
+            return _fail(f"topic {name} did not appear within {timeout_s:g} s (is it published on this ROS_DOMAIN_ID?)")
+        resolved = _resolvable_type(types)
+        if resolved is None:
+            return _fail(f"cannot echo {name}: its type {', '.join(types)} is not installed here")
+        msg_class = resolved[1]
+        if field is not None:
+            get_field(msg_class(), field)  # a bad field path fails now, not at the first message
+        printed: list[int] = []
+
+        def on_message(msg: Any) -> None:
+            if once and printed:
+                return
+            print(format_message(msg, field, csv), flush=True)
+            printed.append(1)
+
+        node.create_subscription(msg_class, name, on_message, _echo_qos())
+        _spin_while(executor, lambda: not stop.is_set() and not (once and printed) and node.context.ok(), None)
+    return 0
+
+
+def _fail(text: str) -> int:
+    print(f"msg_tools echo: error: {text}", file=sys.stderr)
+    return 1
