@@ -48,3 +48,54 @@ def test_demo_runs_end_to_end_and_its_checks_pass(tmp_path: Path) -> None:
     assert (out / "fig4.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     leftover = subprocess.run(["pgrep", "-f", f"out {out}|bag:={out}"], capture_output=True, text=True)
     assert leftover.stdout.strip() == "", "the demo left processes running"
+
+
+def _by_stamp(bag: Path, topic: str) -> dict[int, object]:
+    from kinematic_estimator.conversions import stamp_to_ns
+    from msg_tools.bag import BagReader
+
+    with BagReader(bag, topics=[topic]) as reader:
+        return {stamp_to_ns(msg.header.stamp): msg for _raw, msg in reader.decoded()}
+
+
+def test_live_outputs_agree_with_offline_estimate(tmp_path: Path) -> None:
+    """synth -> replay_node -> estimator_node -> record (the demo's processes, over DDS), compared with
+    ``msg_tools estimate`` on the same input bag: the same messages with the same values."""
+    import numpy as np
+
+    from kinematic_estimator.core.config import estimator_config, load_parameter_file
+    from msg_tools.estimate import estimate_bag
+
+    out = tmp_path / "demo"
+    result = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "msg_tools.demo",
+            "--out",
+            str(out),
+            "--rate",
+            "2.0",
+            "--domain-id",
+            os.environ["ROS_DOMAIN_ID"],
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=240,
+    )
+    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-2000:]
+    config = estimator_config(load_parameter_file(ROOT / "config" / "estimator.yaml"))
+    estimate_bag(out / "input", tmp_path / "offline", config)
+    for topic in ("/object/configuration", "/object/passive_joint"):
+        live, offline = _by_stamp(out / "recorded", topic), _by_stamp(tmp_path / "offline", topic)
+        assert sorted(live) == sorted(offline) and len(live) == 1000, topic
+        for stamp, msg in live.items():
+            a, b = msg.points[0], offline[stamp].points[0]
+            if topic.endswith("configuration"):
+                for field in ("positions", "velocities", "accelerations"):
+                    np.testing.assert_allclose(getattr(a, field), getattr(b, field), rtol=1e-9, atol=1e-12)
+            else:
+                ta, tb = a.transforms[0].translation, b.transforms[0].translation
+                np.testing.assert_allclose([ta.x, ta.y], [tb.x, tb.y], rtol=1e-9, atol=1e-12)
+                assert len(a.velocities) == len(b.velocities)
