@@ -14,7 +14,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import Point, PointStamped
 from rcl_interfaces.msg import Parameter as ParameterMsg
@@ -30,24 +29,10 @@ from kinematic_estimator.core.config import default_values, estimator_config
 from msg_tools.synth import Scenario, SineTerm, ground_truth, trajectory
 from ros_harness import Probe, ros_args, start_node
 
-pytestmark = [pytest.mark.ros, pytest.mark.slow]
+pytestmark = [pytest.mark.ros, pytest.mark.slow, pytest.mark.usefixtures("ros_context")]
 
 NODE = "kinematic_estimator.estimator_node"
 CONFIG = estimator_config(default_values())
-
-
-@pytest.fixture(scope="module", autouse=True)
-def ros_context():
-    rclpy.init()
-    yield
-    rclpy.try_shutdown()
-
-
-@pytest.fixture
-def probe():
-    p = Probe(f"probe_{time.monotonic_ns()}")
-    yield p
-    p.close()
 
 
 class Feed:

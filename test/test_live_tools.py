@@ -31,25 +31,11 @@ from msg_tools.errors import BagWarning
 from msg_tools.typesupport import serialize
 from ros_harness import RELIABLE, ROOT, Probe, node_env, start_node
 
-pytestmark = [pytest.mark.ros, pytest.mark.slow]
+pytestmark = [pytest.mark.ros, pytest.mark.slow, pytest.mark.usefixtures("ros_context")]
 
 CLI = "msg_tools.cli"
 TALKER = ROOT / "test" / "fixtures" / "rosbag2" / "talker"
 BEST_EFFORT = QoSProfile(depth=1000, reliability=ReliabilityPolicy.BEST_EFFORT)
-
-
-@pytest.fixture(scope="module", autouse=True)
-def ros_context():
-    rclpy.init()
-    yield
-    rclpy.try_shutdown()
-
-
-@pytest.fixture
-def probe():
-    p = Probe(f"probe_{time.monotonic_ns()}")
-    yield p
-    p.close()
 
 
 class MatchedPublisher:

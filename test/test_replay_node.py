@@ -20,7 +20,6 @@ import warnings
 from pathlib import Path
 
 import pytest
-import rclpy
 from rcl_interfaces.msg import Log
 from rclpy.serialization import deserialize_message
 from rosgraph_msgs.msg import Clock
@@ -33,27 +32,13 @@ from msg_tools.bag import BagReader, BagWriter, RawMessage
 from msg_tools.errors import BagCorruptError
 from ros_harness import ROOT, Probe, node_env, ros_args, start_node
 
-pytestmark = [pytest.mark.ros, pytest.mark.slow]
+pytestmark = [pytest.mark.ros, pytest.mark.slow, pytest.mark.usefixtures("ros_context")]
 
 NODE = "kinematic_estimator.replay_node"
 FIXTURES = ROOT / "test" / "fixtures" / "rosbag2"
 TALKER = FIXTURES / "talker"
 TIMING_MEDIAN_TOLERANCE_S = 0.005
 TIMING_MAX_TOLERANCE_S = 0.050
-
-
-@pytest.fixture(scope="module", autouse=True)
-def ros_context():
-    rclpy.init()
-    yield
-    rclpy.try_shutdown()
-
-
-@pytest.fixture
-def probe():
-    p = Probe(f"probe_{time.monotonic_ns()}")
-    yield p
-    p.close()
 
 
 class Arrivals:
