@@ -39,7 +39,19 @@ from kinematic_estimator.core.differentiation import (
     smooth_rts,
 )
 
-__all__ = ["main", "make_record", "reference_signal", "run_causal", "run_fixed_lag"]
+__all__ = [
+    "BANDWIDTHS_HZ",
+    "FAMILIES",
+    "QUICK_BANDWIDTHS_HZ",
+    "SPANS",
+    "best",
+    "family",
+    "main",
+    "make_record",
+    "reference_signal",
+    "run_causal",
+    "run_fixed_lag",
+]
 
 BANDWIDTHS_HZ = (1.0, 1.5, 2.0, 2.5, 3.0, 3.5, 4.0, 5.0, 6.0, 7.0, 8.0, 10.0, 12.0, 15.0, 20.0)
 QUICK_BANDWIDTHS_HZ = (3.0, 6.0, 12.0)
@@ -106,8 +118,12 @@ def _rms(estimate: NDArray[np.float64], truth: NDArray[np.float64], mask: NDArra
     return np.sqrt(np.mean((estimate[mask, 1:] - truth[mask, 1:]) ** 2, axis=0))
 
 
-def _family(name: str) -> tuple[Estimator, float]:
-    """(estimator, fixed lag) of a filter family."""
+def family(name: str) -> tuple[Estimator, float]:
+    """(estimator, fixed lag) of a filter family, one of :data:`FAMILIES`.
+
+    The estimator maps (stamps (N,) ns, angles (N,) rad, config) to ``[angle, rate, accel]`` (N, 3);
+    the config's ``fixed_lag_s`` must be the lag returned here.
+    """
     lags = {"causal filter": 0.0, "fixed lag 20 ms": 0.02, "fixed lag 50 ms": 0.05}
     if name == "RTS smoother":
         return (lambda t, y, c: smooth_rts(t, y, c)), 0.0
@@ -126,9 +142,9 @@ def _accuracy_rows(
     t = stamps * 1e-9
     mask = (t >= SKIP_S) & (t <= t[-1] - TAIL_S)
     fd = {span: _rms(finite_difference(stamps, angles, span), truth, mask) for span in SPANS}
-    rows = [("finite difference", fd[1], _best({f"span {s}": e for s, e in fd.items()}))]
+    rows = [("finite difference", fd[1], best({f"span {s}": e for s, e in fd.items()}))]
     for name in FAMILIES:
-        estimator, lag = _family(name)
+        estimator, lag = family(name)
         base = FilterConfig(noise_rad=noise_rad, fixed_lag_s=lag)
         default = _rms(estimator(stamps, angles, base), truth, mask)
         grid = {
@@ -138,13 +154,20 @@ def _accuracy_rows(
             for model in models
             for bw in bandwidths
         }
-        rows.append((name, default, _best(grid)))
+        rows.append((name, default, best(grid)))
     return rows
 
 
-def _best(grid: dict[str, NDArray[np.float64]]) -> list[tuple[float, str]]:
-    """Lowest rate error and lowest accel error over a grid, each with its setting."""
-    return [min((float(err[i]), setting) for setting, err in grid.items()) for i in range(2)]
+def best(grid: dict[str, NDArray[np.float64]]) -> list[tuple[float, str]]:
+    """Per column of the errors (e.g. rate, accel), the lowest over the grid with its setting.
+
+    Ties go to the setting that sorts first; NaN errors never win.
+    """
+    columns = len(next(iter(grid.values())))
+    return [
+        min((float(err[i]) if np.isfinite(err[i]) else math.inf, setting) for setting, err in grid.items())
+        for i in range(columns)
+    ]
 
 
 def _print_accuracy(rate_hz: float, noise_rad: float, rows: list) -> None:

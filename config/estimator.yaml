@@ -22,6 +22,7 @@ estimator_node:
       bandwidth_hz: 6.0             # motion bandwidth (Hz): sets the process noise
       fixed_lag_s: 0.0              # > 0: smoothed outputs for t - fixed_lag_s
       gap_s: 0.1                    # longer gaps restart the filters
+      outlier_gate_sigma: 10.0      # reject angles this many sigmas off the prediction; 0: off
       use_measured_rate: true       # fuse JointState.velocity[0] when present
       rate_noise_rad_s: 0.01
       warmup_s: 0.2                 # rates withheld this long after a filter restart

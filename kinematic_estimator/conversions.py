@@ -37,6 +37,7 @@ __all__ = [
     "CONFIGURATION_TOPIC",
     "JOINT_NAMES",
     "MARKERS_TOPIC",
+    "MAX_ABS_ANGLE_RAD",
     "PASSIVE_JOINT_NAME",
     "PASSIVE_JOINT_TOPIC",
     "EstimateMessages",
@@ -49,6 +50,9 @@ __all__ = [
     "passive_joint_message",
     "stamp_to_ns",
 ]
+
+#: The largest |contact angle| (rad) accepted: (-pi, pi] and [0, 2 pi) conventions both fit inside.
+MAX_ABS_ANGLE_RAD = 2.0 * math.pi
 
 CONFIGURATION_TOPIC = "object/configuration"
 PASSIVE_JOINT_TOPIC = "object/passive_joint"
@@ -82,14 +86,25 @@ def ns_to_stamp(stamp_ns: int) -> Time:
 def joint_state_to_angle(msg: JointState) -> tuple[int, float, float | None]:
     """(stamp_ns, contact angle rad, measured rolling rate rad/s or None) from a tactile JointState.
 
+    One message carries one contact: ``position[0]`` (and ``velocity[0]``, if any); further elements,
+    ``name`` and ``effort`` are ignored. A non-finite angle or rate is returned as it is (the
+    pipeline rejects and counts it as ``nonfinite``).
+
     Raises:
-        InvalidMessageError: no position, or a zero stamp (an unset header carries no time).
+        InvalidMessageError: no position, a zero stamp (an unset header carries no time), or an angle
+            beyond +-:data:`MAX_ABS_ANGLE_RAD` (no wrapping convention gives one: garbage, which the
+            filter would otherwise take modulo 2 pi as a plausible angle).
     """
     stamp_ns = _checked_stamp(msg.header)
     if len(msg.position) == 0:
         raise InvalidMessageError("empty_position", "JointState.position is empty: no contact angle")
+    angle = float(msg.position[0])
+    if math.isfinite(angle) and abs(angle) > MAX_ABS_ANGLE_RAD:
+        raise InvalidMessageError(
+            "angle_out_of_range", f"contact angle {angle:.6g} rad is outside +-2 pi: not a measured angle"
+        )
     rate = float(msg.velocity[0]) if len(msg.velocity) > 0 else None
-    return stamp_ns, float(msg.position[0]), rate
+    return stamp_ns, angle, rate
 
 
 def contact_point_to_angle(msg: PointStamped, min_radius_m: float) -> tuple[int, float]:

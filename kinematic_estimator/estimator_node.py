@@ -15,12 +15,30 @@ Services:
     ``~/reset`` (std_srvs/Trigger): restarts the filters and the sliding reference.
 Parameters:
     see :data:`kinematic_estimator.core.config.PARAMETERS` and ``config/estimator.yaml``.
+
+Inputs that are rejected, each counted as ``rejected <reason>`` in the ``tactile inputs``
+diagnostics (WARN) with a throttled log line: ``zero_stamp``, ``empty_position``,
+``angle_out_of_range`` (|theta| > 2 pi), ``point_at_centre`` (point mode), ``nonfinite``, and
+``future_stamp``: a stamp more than ``time_jump_threshold_s`` ahead of both the node's clock and
+the last accepted stamp (with ``use_sim_time`` the clock is /clock, which DDS does not order with
+the tactile topics: replay_node's /clock lags the stamps by up to one tick, 1/``clock_rate_hz``,
+and at a loop may jump back before the previous pass's last messages are taken; nothing is judged
+before the first /clock message or accepted stamp). A future stamp accepted would look newer than
+every correct stamp after it, and each of those would then reset the filters as a time jump
+backwards. Extra elements of ``JointState.position``/``velocity`` are ignored (one contact per
+message). Inputs that DDS dropped before we took them (best effort: we fell behind) are counted
+as ``<side> lost in transport`` from the publisher's sequence numbers (WARN).
+
+Start-up errors -- a parameter out of range, of the wrong type, or a parameter file rcl cannot
+parse -- end the node with one line on stderr and exit code 2; undeclared parameters are ignored,
+as in every ROS node, with a warning naming them.
 """
 
 from __future__ import annotations
 
 import argparse
 import math
+import re
 import sys
 from collections.abc import Sequence
 from typing import Any
@@ -32,9 +50,12 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PointStamped
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.clock import Clock, ClockType
+from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.executors import ExternalShutdownException
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.publisher import Publisher
 from rclpy.qos import QoSProfile, qos_profile_sensor_data
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Header
@@ -64,14 +85,40 @@ __all__ = ["EstimatorNode", "main"]
 
 NODE_NAME = "estimator_node"
 _SIDES = {Side.RIGHT: "right", Side.LEFT: "left"}
-_OUTPUT_QOS = QoSProfile(depth=100)  # reliable, keep-last: a slow consumer cannot grow our memory
-# Sensor-data QoS (best effort, volatile), with room for a burst of 1 kHz samples while we are busy.
+# Reliable, keep-last: a slow consumer cannot grow our memory beyond this many samples per topic, and
+# a consumer (msg_tools record) that stalls for up to 1 s of 1 kHz outputs still gets every one.
+_OUTPUT_QOS = QoSProfile(depth=1000)
+# Sensor-data QoS (best effort, volatile), with room for a burst of 1 kHz samples while we are busy
+# (0.1 s: deeper would let the outputs fall further behind the measurements when we are overloaded;
+# what DDS drops beyond it is counted, see _SequenceGaps).
 _INPUT_QOS = QoSProfile(
     depth=100,
     reliability=qos_profile_sensor_data.reliability,
     durability=qos_profile_sensor_data.durability,
     history=qos_profile_sensor_data.history,
 )
+
+
+class _SequenceGaps:
+    """Messages lost before they reached us, from gaps in the publisher's sequence numbers.
+
+    A best-effort input that overflows its queue (we are overloaded) or its transport loses
+    messages silently; the publication sequence number that DDS delivers with each message shows
+    the gap. A number that does not increase is another (or a restarted) publisher: counting
+    restarts from it. Meaningful with one publisher per topic (the diagnostics say when not).
+    """
+
+    def __init__(self) -> None:
+        self.lost = 0
+        self._last: int | None = None
+
+    def see(self, info: dict[str, Any]) -> None:
+        sequence = info.get("publication_sequence_number") if isinstance(info, dict) else None
+        if not sequence:  # an rmw without sequence numbers
+            return
+        last, self._last = self._last, sequence
+        if last is not None and sequence > last + 1:
+            self.lost += sequence - last - 1
 
 
 class StartupError(RuntimeError):
@@ -92,14 +139,18 @@ class EstimatorNode(Node):
             raise StartupError(str(exc)) from None
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self._last_receipt_ns: list[int | None] = [None, None]
+        self._gaps = [_SequenceGaps(), _SequenceGaps()]
+        self._last_accepted_ns: dict[str, int] = {}  # by stream, for the future-stamp check
         self._last_delay_s = [math.nan, math.nan]
         self._rates = [FrequencyWindow(), FrequencyWindow(), FrequencyWindow()]  # over steady time
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._input_rejects: dict[str, int] = {}
+        self._reject_logged_ns: dict[str, int] = {}  # steady time of the last log line, by reason
         self._published = 0
         self._positions_only = 0
         self._last_estimate: ObjectEstimate | None = None
         self._create_interfaces()
+        self._warn_unknown_parameters()
         v = self._values
         self.get_logger().info(
             f"estimating from {v['input_mode']} inputs; r_a={v['arm_radius']} m, "
@@ -111,6 +162,14 @@ class EstimatorNode(Node):
         for spec in PARAMETERS:
             self.declare_parameter(spec.name, spec.default, _descriptor(spec))
 
+    def _warn_unknown_parameters(self) -> None:
+        """Name the overrides (parameter file, -p) that are no parameter of ours: a misspelt name
+        would otherwise leave its parameter at the default without a word."""
+        overrides = getattr(self, "_parameter_overrides", {})  # rclpy keeps them, undeclared ones too
+        unknown = sorted(n for n in overrides if not self.has_parameter(n) and not n.startswith("qos_overrides."))
+        if unknown:
+            self.get_logger().warning(f"ignoring unknown parameter(s): {', '.join(unknown)} (misspelt?)")
+
     def _create_interfaces(self) -> None:
         mode = self._values["input_mode"]
         msg_type, suffix = (JointState, "contact_angle") if mode == "angle" else (PointStamped, "contact_point")
@@ -118,23 +177,19 @@ class EstimatorNode(Node):
             self.create_subscription(
                 msg_type,
                 f"tactile/{_SIDES[side]}/{suffix}",
-                lambda msg, side=side: self._on_tactile(side, msg),
+                lambda msg, info, side=side: self._on_tactile(side, msg, info),
                 _INPUT_QOS,
             )
             for side in (Side.RIGHT, Side.LEFT)
         ]
         self._offset_sub = self.create_subscription(PointStamped, "arms/left_offset", self._on_offset, _INPUT_QOS)
         self._publishers_out = {
-            conversions.CONFIGURATION_TOPIC: self.create_publisher(
-                JointTrajectory, conversions.CONFIGURATION_TOPIC, _OUTPUT_QOS
-            ),
-            conversions.PASSIVE_JOINT_TOPIC: self.create_publisher(
-                MultiDOFJointTrajectory, conversions.PASSIVE_JOINT_TOPIC, _OUTPUT_QOS
-            ),
-            conversions.MARKERS_TOPIC: self.create_publisher(MarkerArray, conversions.MARKERS_TOPIC, 10),
+            conversions.CONFIGURATION_TOPIC: self._publisher(JointTrajectory, conversions.CONFIGURATION_TOPIC),
+            conversions.PASSIVE_JOINT_TOPIC: self._publisher(MultiDOFJointTrajectory, conversions.PASSIVE_JOINT_TOPIC),
+            conversions.MARKERS_TOPIC: self._publisher(MarkerArray, conversions.MARKERS_TOPIC, QoSProfile(depth=10)),
         }
         self._messages = self._make_message_builder()
-        self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self._diag_pub = self._publisher(DiagnosticArray, "/diagnostics", QoSProfile(depth=10))
         self._reset_srv = self.create_service(Trigger, "~/reset", self._on_reset)
         # Diagnostics run on the steady clock: they must keep coming when the inputs (and, with
         # use_sim_time, the clock) stop, since that is exactly when they matter.
@@ -142,8 +197,17 @@ class EstimatorNode(Node):
             self._values["diagnostics_period_s"], self._publish_diagnostics, clock=self._steady
         )
 
+    def _publisher(self, msg_type: type, topic: str, qos: QoSProfile = _OUTPUT_QOS) -> Publisher:
+        """A publisher without rclpy's default QoS-event handlers (the subscriber side reports an
+        incompatible QoS too): each handler is one more entry in every wait set the executor
+        builds, which at 1 kHz is most of our CPU time."""
+        return self.create_publisher(
+            msg_type, topic, qos, event_callbacks=PublisherEventCallbacks(use_default_callbacks=False)
+        )
+
     # -- inputs ----------------------------------------------------------------------------
-    def _on_tactile(self, side: Side, msg: JointState | PointStamped) -> None:
+    def _on_tactile(self, side: Side, msg: JointState | PointStamped, info: dict[str, Any]) -> None:
+        self._gaps[side].see(info)
         now_ns = self.get_clock().now().nanoseconds
         self._last_receipt_ns[side] = now_ns
         self._rates[side].event()
@@ -155,6 +219,9 @@ class EstimatorNode(Node):
                 rate = None
         except conversions.InvalidMessageError as exc:
             self._count_reject(exc.reason, f"{_SIDES[side]} input rejected: {exc}")
+            return
+        if not self._accept_stamp("tactile", stamp_ns, now_ns):
+            self._count_reject("future_stamp", f"{_SIDES[side]} input rejected: {self._future_text(stamp_ns, now_ns)}")
             return
         self._last_delay_s[side] = (now_ns - stamp_ns) * 1e-9
         event, samples = self._pipeline.add_angle(side, stamp_ns, angle, rate)
@@ -171,15 +238,50 @@ class EstimatorNode(Node):
 
     def _on_offset(self, msg: PointStamped) -> None:
         self._rates[2].event()
-        stamp_ns = conversions.stamp_to_ns(msg.header.stamp)
+        stamp_ns, now_ns = conversions.stamp_to_ns(msg.header.stamp), self.get_clock().now().nanoseconds
+        if not self._accept_stamp("offset", stamp_ns, now_ns):
+            text = self._future_text(stamp_ns, now_ns)
+            self._count_reject("offset_future_stamp", f"arms/left_offset rejected: {text}")
+            return
         event, samples = self._pipeline.add_arm_offset(stamp_ns, msg.point.x, msg.point.y)
         if event is not InputEvent.QUEUED:
             self._count_reject(f"offset_{event.value}", f"arms/left_offset rejected: {event.value}")
         self._publish(samples)
 
+    def _accept_stamp(self, stream: str, stamp_ns: int, now_ns: int) -> bool:
+        """False for a future stamp: more than ``time_jump_threshold_s`` ahead of both the node's
+        clock and the last stamp accepted on ``stream`` ("tactile" or "offset"), see the module
+        doc; otherwise the stamp becomes that last accepted one.
+
+        Accepted, it would become the newest stamp, and every correct one after it would then look
+        like a time jump backwards (filters reset). The clock alone cannot judge: with
+        ``use_sim_time`` it is one more topic, and DDS does not order it with the tactile ones (at a
+        replay's loop the /clock jump back can be taken before the last messages of the previous
+        pass), so a stamp near the last accepted one is never future; nor is any stamp while the
+        clock reads 0 (before the first /clock message) and nothing has been accepted yet.
+        """
+        last = self._last_accepted_ns.get(stream)
+        references = [t for t in (now_ns if now_ns > 0 else None, last) if t is not None]
+        if references and stamp_ns - max(references) > self._pipeline.config.time_jump_threshold_ns:
+            return False
+        self._last_accepted_ns[stream] = stamp_ns
+        return True
+
+    @staticmethod
+    def _future_text(stamp_ns: int, now_ns: int) -> str:
+        return f"stamp {stamp_ns * 1e-9:.6f} s is far ahead of the node clock ({now_ns * 1e-9:.6f} s) and the inputs"
+
     def _count_reject(self, reason: str, log_line: str) -> None:
+        """Count a rejected input; log it, at most once a second per reason.
+
+        (rclpy throttles per call site: one site for every reason would let the first reason's
+        lines hide the others.)
+        """
         self._input_rejects[reason] = self._input_rejects.get(reason, 0) + 1
-        self.get_logger().warning(log_line, throttle_duration_sec=1.0)
+        now_ns = self._steady.now().nanoseconds
+        if now_ns - self._reject_logged_ns.get(reason, -(10**18)) >= 1_000_000_000:
+            self._reject_logged_ns[reason] = now_ns
+            self.get_logger().warning(log_line)
 
     # -- outputs ---------------------------------------------------------------------------
     def _publish(self, samples: Sequence[FilteredSample]) -> None:
@@ -246,20 +348,34 @@ class EstimatorNode(Node):
     def _inputs_status(self, now_ns: int) -> DiagnosticStatus:
         status = self._status("tactile inputs")
         timeout_ns = self._values["stale_timeout_s"] * 1e9
+        lost = 0
         for side in (Side.RIGHT, Side.LEFT):
             name, last = _SIDES[side], self._last_receipt_ns[side]
             status.add(f"{name} rate (Hz)", self._rates[side].tick(self._steady.now().nanoseconds))
             status.add(f"{name} stamp delay (s)", self._last_delay_s[side])
             if last is None or now_ns - last > timeout_ns:
                 status.merge(DiagnosticStatus.STALE, f"{name} input stale")
+            lost += self._add_lost(status, side)
         status.add("left_arm_offset source", "topic" if self._pipeline.uses_live_offset else "parameter")
         status.add("left_arm_offset rate (Hz)", self._rates[2].tick(self._steady.now().nanoseconds))
         status.add_all(sorted((f"rejected {k}", v) for k, v in self._input_rejects.items()))
         status.add_all(sorted((f"rejected {k}", v) for k, v in self._pipeline.counters.rejected.items()))
         if self._input_rejects or self._pipeline.counters.rejected:
             status.merge(DiagnosticStatus.WARN, "inputs rejected")
+        if lost:
+            status.merge(DiagnosticStatus.WARN, "inputs lost in transport (estimator overloaded?)")
         status.add("time jumps", self._pipeline.counters.time_jumps)
         return status.build()
+
+    def _add_lost(self, status: StatusBuilder, side: Side) -> int:
+        """``<side> lost in transport``: what DDS dropped before we could take it (overload)."""
+        name, lost = _SIDES[side], self._gaps[side].lost
+        publishers = self.count_publishers(self._subscriptions_in[side].topic_name)
+        if publishers > 1:
+            status.add(f"{name} lost in transport", f"unknown ({publishers} publishers)")
+            return 0
+        status.add(f"{name} lost in transport", lost)
+        return lost
 
     def _pairing_status(self) -> DiagnosticStatus:
         status = self._status("pairing")
@@ -337,6 +453,11 @@ def _descriptor(spec: ParameterSpec) -> ParameterDescriptor:
     return descriptor
 
 
+def rcl_error_text(exc: Exception) -> str:
+    """An rcl error on one line, without the C source locations rcl appends (", at file.c:123")."""
+    return re.sub(r", at \S+:\d+", "", " ".join(str(exc).split()))
+
+
 def _parse_cli(argv: list[str]) -> None:
     """Handle ``--help`` (the non-ROS arguments); ROS arguments go to rclpy untouched."""
     parser = argparse.ArgumentParser(
@@ -351,8 +472,12 @@ def _parse_cli(argv: list[str]) -> None:
 def main(args: list[str] | None = None) -> int:
     """Entry point of ``ros2 run kinematic_estimator estimator_node``."""
     argv = sys.argv if args is None else args
-    _parse_cli(rclpy.utilities.remove_ros_args(argv)[1:])
-    rclpy.init(args=argv)
+    try:
+        _parse_cli(rclpy.utilities.remove_ros_args(argv)[1:])
+        rclpy.init(args=argv)
+    except _rclpy.RCLError as exc:  # e.g. a parameter file rcl's YAML parser refuses
+        print(f"{NODE_NAME}: refusing to start: {rcl_error_text(exc)}", file=sys.stderr)
+        return 2
     node = None
     try:
         node = EstimatorNode()

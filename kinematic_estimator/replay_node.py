@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import functools
+import re
 import sys
 import threading
 import time
@@ -38,6 +39,7 @@ import rclpy.utilities
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.event_handler import PublisherEventCallbacks, QoSPublisherMatchedInfo, UnsupportedEventTypeError
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.publisher import Publisher
 from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -328,6 +330,11 @@ def _descriptor(spec: ReplayParameter) -> ParameterDescriptor:
     return descriptor
 
 
+def _rcl_error_text(exc: Exception) -> str:
+    """An rcl error on one line, without the C source locations rcl appends (", at file.c:123")."""
+    return re.sub(r", at \S+:\d+", "", " ".join(str(exc).split()))
+
+
 def _parse_cli(argv: list[str]) -> None:
     parser = argparse.ArgumentParser(
         prog=NODE_NAME,
@@ -347,8 +354,12 @@ def _spin(executor: SingleThreadedExecutor) -> None:
 def main(args: list[str] | None = None) -> int:
     """Entry point of ``ros2 run kinematic_estimator replay_node``."""
     argv = sys.argv if args is None else args
-    _parse_cli(rclpy.utilities.remove_ros_args(argv)[1:])
-    rclpy.init(args=argv)
+    try:
+        _parse_cli(rclpy.utilities.remove_ros_args(argv)[1:])
+        rclpy.init(args=argv)
+    except _rclpy.RCLError as exc:  # e.g. a parameter file rcl's YAML parser refuses
+        print(f"{NODE_NAME}: {_rcl_error_text(exc)}", file=sys.stderr)
+        return 2
     node, executor, spinner, status = None, None, None, 0
     try:
         node = ReplayNode()

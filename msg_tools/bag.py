@@ -36,6 +36,7 @@ written when the ``with`` body raises.
 from __future__ import annotations
 
 import heapq
+import io
 import os
 import re
 import shutil
@@ -135,7 +136,9 @@ class BagInfo:
     ``start_ns``/``end_ns`` are the log times of the first and last message (both 0 for a bag
     without messages), ``duration_ns`` is their difference, as rosbag2 records it. ``files`` are
     relative to ``path`` (for a bare ``.mcap``: its file name). ``problems`` lists what was found
-    wrong while opening (also issued as :class:`BagWarning`).
+    wrong while opening (also issued as :class:`BagWarning`); ``damage`` those of them that lose
+    data: a data section found truncated or corrupt by the scan that stood in for a missing index
+    (with an intact index, damage shows only when the messages are read).
     """
 
     path: Path
@@ -149,6 +152,7 @@ class BagInfo:
     bag_size: int = 0
     ros_distro: str = ""
     problems: tuple[str, ...] = ()
+    damage: tuple[str, ...] = ()
 
     def topic(self, name: str) -> TopicInfo:
         """Return the topic called ``name``; raises :class:`KeyError` if there is none."""
@@ -305,26 +309,53 @@ def _parse_channel(body: bytes, schemas: Mapping[int, str]) -> tuple[int, _Chann
     return channel_id, _Channel(topic, type_, encoding, metadata.get("offered_qos_profiles", ""))
 
 
-def _decompress(compression: str, data: bytes, whole: bool) -> bytes:
-    """Decompress chunk data; for a truncated chunk (``whole`` false) return the decodable prefix."""
+def _decompress(compression: str, data: bytes, whole: bool, size: int) -> bytes:
+    """Decompress chunk data; for a truncated chunk (``whole`` false) return the decodable prefix.
+
+    The output is bounded by the chunk header's uncompressed ``size`` (at most :data:`_MAX_RECORD`):
+    a damaged or crafted chunk that would inflate beyond it (a "zip bomb": 20 kB of zstd can claim
+    600 MB) is damage, found after decompressing one byte more than it may hold, never by
+    inflating all of it.
+    """
     if compression == "":
         return data
+    limit = min(size, _MAX_RECORD)
     try:
         if compression == "zstd":
             import zstandard
 
-            return zstandard.ZstdDecompressor().decompressobj().decompress(data)
-        if compression == "lz4":
+            out = _read_at_most(zstandard.ZstdDecompressor().stream_reader(io.BytesIO(data)).read, limit + 1)
+        elif compression == "lz4":
             import lz4.frame
 
-            return lz4.frame.LZ4FrameDecompressor().decompress(data)
+            out = lz4.frame.LZ4FrameDecompressor().decompress(data, max_length=limit + 1)
+        else:
+            raise _DamageError(f"unknown chunk compression {compression!r}")
     except ImportError as exc:
         raise BagError(f"cannot read {compression} chunks: {exc}") from None
+    except _DamageError:
+        raise
     except Exception as exc:
         if whole:
             raise _DamageError(f"chunk does not decompress ({compression}): {exc}") from None
         return b""
-    raise _DamageError(f"unknown chunk compression {compression!r}")
+    if len(out) > limit:
+        if whole:
+            raise _DamageError(f"chunk decompresses to more than the {size} bytes its header says")
+        return out[:limit]
+    return out
+
+
+def _read_at_most(read: Any, limit: int) -> bytes:
+    """Call ``read(n)`` until it returns nothing or ``limit`` bytes have come."""
+    parts, total = [], 0
+    while total < limit:
+        part = read(min(1 << 20, limit - total))
+        if not part:
+            break
+        parts.append(part)
+        total += len(part)
+    return b"".join(parts)
 
 
 def _chunk_data(content: bytes, whole: bool) -> bytes:
@@ -340,10 +371,10 @@ def _chunk_data(content: bytes, whole: bool) -> bytes:
             raise
         return b""
     if not whole:
-        return _decompress(compression, content[cur.pos : cur.pos + length], whole=False)
+        return _decompress(compression, content[cur.pos : cur.pos + length], whole=False, size=size)
     if length != cur.end - cur.pos:
         raise _DamageError("chunk data length disagrees with the chunk record length")
-    data = _decompress(compression, content[cur.pos :], whole=True)
+    data = _decompress(compression, content[cur.pos :], whole=True, size=size)
     if len(data) != size:
         raise _DamageError(f"chunk decompresses to {len(data)} bytes, its header says {size}")
     if crc and zlib.crc32(data) != crc:
@@ -423,6 +454,7 @@ class _McapFile:
             self.size = os.fstat(self._fh.fileno()).st_size
             self._check_header()
             self.problems: list[str] = []
+            self.damage: list[str] = []  # data lost: a truncated or corrupt data section, found by the scan
             self.index = self._load_index()
             self.stats = self._stats()
         except BaseException:
@@ -545,6 +577,7 @@ class _McapFile:
                 stats.add(msg.channel, 1, msg.log_time, msg.log_time)
                 count += 1
         except _DamageError as exc:
+            self.damage.append(f"{self.path}: {exc} (after {count} intact messages)")
             self.problems.append(f"{self.path.name}: {exc} (after {count} intact messages)")
         return stats
 
@@ -678,6 +711,19 @@ def _qos_text(value: Any) -> str:
     return yaml.safe_dump(value, sort_keys=False, default_flow_style=False).rstrip("\n")
 
 
+def yaml_error_text(exc: yaml.YAMLError) -> str:
+    """A PyYAML error on one line: what is wrong and where (PyYAML's own text spans several lines,
+    quoting the document; errors must print as one line)."""
+    if not isinstance(exc, yaml.MarkedYAMLError):
+        return " ".join(str(exc).split())
+    parts = []
+    for text, mark in ((exc.context, exc.context_mark), (exc.problem, exc.problem_mark)):
+        if text:
+            where = f" (line {mark.line + 1}, column {mark.column + 1})" if mark is not None else ""
+            parts.append(f"{text}{where}")
+    return "; ".join(parts) or type(exc).__name__
+
+
 def _read_metadata(path: Path) -> _Metadata:
     """Parse ``metadata.yaml`` (safe_load only)."""
     try:
@@ -685,7 +731,7 @@ def _read_metadata(path: Path) -> _Metadata:
     except (OSError, UnicodeDecodeError) as exc:
         raise BagMetadataError(f"{path}: cannot read: {exc}") from None
     except yaml.YAMLError as exc:
-        raise BagMetadataError(f"{path}: invalid YAML: {exc}") from None
+        raise BagMetadataError(f"{path}: invalid YAML: {yaml_error_text(exc)}") from None
     if not isinstance(doc, dict) or not isinstance(doc.get("rosbag2_bagfile_information"), dict):
         raise BagMetadataError(f"{path}: not rosbag2 metadata (no 'rosbag2_bagfile_information' mapping)")
     info = doc["rosbag2_bagfile_information"]
@@ -847,6 +893,7 @@ class BagReader:
             bag_size=sum(f.size for f in self._files),
             ros_distro=meta.ros_distro if meta else "",
             problems=tuple(problems),
+            damage=tuple(d for file in self._files for d in file.damage),
         )
 
     def _topics_info(
@@ -1082,7 +1129,7 @@ def _qos_list(text: str, topic: str) -> list[Any]:
     try:
         profiles = yaml.safe_load(text) if text.strip() else []
     except yaml.YAMLError as exc:
-        raise BagError(f"offered_qos_profiles of {topic!r} is not valid YAML: {exc}") from None
+        raise BagError(f"offered_qos_profiles of {topic!r} is not valid YAML: {yaml_error_text(exc)}") from None
     if profiles is None:
         return []
     if not isinstance(profiles, list) or not all(isinstance(p, dict) for p in profiles):

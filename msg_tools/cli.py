@@ -10,9 +10,11 @@ Subcommands::
     msg_tools evaluate BAG
     msg_tools plot BAG -o FIG.png [--kind acceleration|velocity|position]
 
-Errors (a missing or damaged bag, a bad parameter file) print one line on stderr and exit 1;
-usage errors exit 2. Each subcommand imports only what it needs (matplotlib only for ``plot``,
-rclpy nodes only for the live ones).
+Errors (a missing or damaged bag, a bad parameter file) print one line on stderr and exit 1 --
+``info`` too, after listing what is intact, when opening found a data section truncated or
+corrupt; a bag warning prints as one ``msg_tools CMD: warning: ...`` line. Usage errors exit 2.
+Each subcommand imports only what it needs (matplotlib only for ``plot``, rclpy nodes only for
+the live ones).
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ from __future__ import annotations
 import argparse
 import re
 import sys
+import warnings
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
@@ -75,8 +78,12 @@ def _cmd_synth(args: argparse.Namespace) -> int:
 
 def _cmd_info(args: argparse.Namespace) -> int:
     from msg_tools.bag import bag_info, format_info
+    from msg_tools.errors import BagError
 
-    print(format_info(bag_info(args.bag)))
+    info = bag_info(args.bag)
+    print(format_info(info))
+    if info.damage:  # what is intact is listed above; the bag is still damaged
+        raise BagError("; ".join(info.damage))
     return 0
 
 
@@ -205,17 +212,46 @@ def _known_errors() -> tuple[type[BaseException], ...]:
     return (BagError, ParameterFileError, FileNotFoundError, FileExistsError, ValueError)
 
 
+def one_line(exc: BaseException) -> str:
+    """The error's text on one line (a YAML error's own text quotes the document over several)."""
+    import yaml
+
+    from msg_tools.bag import yaml_error_text
+
+    text, cause = str(exc), exc.__cause__
+    if isinstance(cause, yaml.YAMLError) and text.endswith(str(cause)):
+        text = text[: len(text) - len(str(cause))] + yaml_error_text(cause)
+    return " ".join(line.strip() for line in text.splitlines() if line.strip())
+
+
+def _show_bag_warnings(command: str) -> Callable[..., None]:
+    """A ``warnings.showwarning`` that prints a BagWarning as one line (no source line quoted)."""
+    from msg_tools.errors import BagWarning
+
+    previous = warnings.showwarning
+
+    def show(message: Warning | str, category: type[Warning], *args: object, **kwargs: object) -> None:
+        if issubclass(category, BagWarning):
+            print(f"msg_tools {command}: warning: {one_line(Exception(message))}", file=sys.stderr)
+        else:
+            previous(message, category, *args, **kwargs)  # type: ignore[arg-type]
+
+    return show
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run one subcommand; returns the process exit status."""
     args = _parser().parse_args(argv)
     func: Callable[[argparse.Namespace], int] = args.func
-    try:
-        return func(args)
-    except KeyboardInterrupt:
-        return 130
-    except _known_errors() as exc:
-        print(f"msg_tools {args.command}: error: {exc}", file=sys.stderr)
-        return 1
+    with warnings.catch_warnings():
+        warnings.showwarning = _show_bag_warnings(args.command)
+        try:
+            return func(args)
+        except KeyboardInterrupt:
+            return 130
+        except _known_errors() as exc:
+            print(f"msg_tools {args.command}: error: {one_line(exc)}", file=sys.stderr)
+            return 1
 
 
 if __name__ == "__main__":

@@ -7,7 +7,9 @@ the way rosbag2 adapts it (reliable only if every publisher is reliable, transie
 every publisher is), and writes each message into a :class:`~msg_tools.bag.BagWriter` with the
 node clock's receipt time as log time, the publisher's source timestamp as publish time, and the
 publishers' offered QoS in the topic metadata. It stops at SIGINT/SIGTERM, after ``duration_s`` or
-after ``count`` messages in all, and always closes the bag (``metadata.yaml`` written).
+after ``count`` messages in all, and always closes the bag (``metadata.yaml`` written). Its
+one-line summary counts, per topic, the messages recorded and those lost on the way (gaps in the
+publisher's sequence numbers: the recorder fell behind).
 
 :func:`echo_topic` is ``ros2 topic echo``: it waits for the topic's type, subscribes best-effort
 (which matches reliable and best-effort publishers alike) and prints every message as YAML
@@ -181,6 +183,15 @@ class _TopicState:
     count: int = 0
     subscription: Any = None
     problem: str = ""
+    lost: int = 0  # messages the publisher numbered that never reached us (we fell behind)
+    last_sequence: int | None = None
+
+    def see(self, sequence: int) -> None:
+        """Count a gap in the publisher's sequence numbers; one that does not increase is another
+        (or a restarted) publisher, and counting restarts from it."""
+        last, self.last_sequence = self.last_sequence, sequence
+        if last is not None and sequence > last + 1:
+            self.lost += sequence - last - 1
 
 
 class _Recorder:
@@ -234,14 +245,18 @@ class _Recorder:
         log_time = self.node.get_clock().now().nanoseconds
         publish_time = int(info.get("source_timestamp") or 0) or log_time
         self.writer.write_raw(state.name, bytes(data), log_time, publish_time)
+        if sequence := info.get("publication_sequence_number"):
+            state.see(int(sequence))
         state.count += 1
         self.total += 1
 
     def summary(self, path: Path) -> str:
-        """One line: messages per topic."""
+        """One line: messages per topic, and ``(lost N)`` where the publisher's sequence numbers
+        show messages that never reached us (meaningful with one publisher per topic)."""
         parts = []
         for state in self.topics.values():
             note = "" if state.subscription is not None else f" ({state.problem or 'never appeared'})"
+            note += f" (lost {state.lost})" if state.lost else ""
             parts.append(f"{state.name} {state.count}{note}")
         return f"recorded {self.total} message{'s' if self.total != 1 else ''} to {path}: " + ", ".join(parts)
 

@@ -181,7 +181,8 @@ def test_process_noise_density_is_the_butterworth_mapping() -> None:
 @pytest.mark.parametrize("bandwidth_hz", [1e-3, 1e4])
 def test_extreme_bandwidths_stay_finite(model: str, bandwidth_hz: float) -> None:
     stamps, angles, truth = record(100.0, 1e-3, duration_s=5.0)
-    config = FilterConfig(model=model, bandwidth_hz=bandwidth_hz, fixed_lag_s=0.05)
+    # No outlier gate: a filter this sluggish sees real motion as outliers (numerics are the point here).
+    config = FilterConfig(model=model, bandwidth_hz=bandwidth_hz, fixed_lag_s=0.05, outlier_gate_sigma=0.0)
     for est in (
         run_causal(stamps, angles, config),
         run_lagged(stamps, angles, config),
@@ -397,7 +398,8 @@ def test_gap_reinitialises_from_the_measurement() -> None:
     assert statuses[0] is UpdateStatus.REINITIALISED
     assert set(statuses[1:]) == {UpdateStatus.ACCEPTED}
     last = int(stamps[-1])
-    assert f.update(last + 100_000_000, 0.25) is UpdateStatus.ACCEPTED  # exactly gap_s: not a gap
+    on_track = float(f.state_at(last + 100_000_000)[0])  # a plausible value: the outlier gate lets it in
+    assert f.update(last + 100_000_000, on_track) is UpdateStatus.ACCEPTED  # exactly gap_s: not a gap
     assert f.update(last + 200_000_001, 1.5, -0.7) is UpdateStatus.REINITIALISED
     np.testing.assert_array_equal(f.state_at(last + 200_000_001), [1.5, -0.7, 0.0])
     assert f.state_at(last + 200_000_000) is None  # before the new segment, inside the lag
@@ -409,6 +411,7 @@ def test_gap_reinitialises_from_the_measurement() -> None:
         "duplicate": 0,
         "out_of_order": 0,
         "nonfinite": 0,
+        "outlier": 0,
     }
     assert f.last_stamp_ns == last + 400_000_000
 
@@ -459,6 +462,7 @@ def test_rejected_samples_are_counted_and_change_nothing() -> None:
         "duplicate": rounds,
         "out_of_order": rounds,
         "nonfinite": 3 * rounds,
+        "outlier": 0,
     }
 
 
@@ -620,3 +624,23 @@ def test_finite_difference_is_exact_for_quadratics_on_an_irregular_grid() -> Non
 def test_angle_filter_needs_a_filter_config() -> None:
     with pytest.raises(TypeError):
         AngleFilter({"model": "constant_jerk"})  # type: ignore[arg-type]
+
+
+def test_one_outlier_is_rejected_and_a_real_jump_restarts_the_filter() -> None:
+    """A single wrong sample (in range, far from the prediction) leaves the state unchanged and is
+    counted; OUTLIER_RESTART of them in a row are believed: the filter restarts from them."""
+    from kinematic_estimator.core.differentiation import OUTLIER_RESTART
+
+    stamps, angles, _truth = record(100.0, 1e-3, duration_s=3.0)
+    f = AngleFilter(FilterConfig())
+    for s, a in zip(stamps[:200].tolist(), angles[:200].tolist(), strict=True):
+        assert f.update(s, a) in (UpdateStatus.ACCEPTED, UpdateStatus.REINITIALISED)
+    before = f.state_at(int(stamps[199]))
+    assert f.update(int(stamps[200]), float(angles[200]) + 0.5) is UpdateStatus.REJECTED_OUTLIER
+    np.testing.assert_array_equal(f.state_at(int(stamps[199])), before)
+    assert f.counters["outlier"] == 1
+    assert f.update(int(stamps[201]), float(angles[201])) is UpdateStatus.ACCEPTED  # back on track
+    jumped = [float(a) + 1.0 for a in angles[202 : 202 + OUTLIER_RESTART]]
+    statuses = [f.update(int(s), a) for s, a in zip(stamps[202 : 202 + OUTLIER_RESTART], jumped, strict=True)]
+    assert statuses == [UpdateStatus.REJECTED_OUTLIER] * (OUTLIER_RESTART - 1) + [UpdateStatus.REINITIALISED]
+    assert f.state_at(int(stamps[201 + OUTLIER_RESTART]))[0] == pytest.approx(jumped[-1])

@@ -110,6 +110,14 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
         0.0,
         1.0,
     ),
+    ParameterSpec(
+        "filter.outlier_gate_sigma",
+        10.0,
+        "An angle this many predicted standard deviations off is rejected as an outlier (5 in a row "
+        "restart the filter); 0 disables the gate.",
+        0.0,
+        1e6,
+    ),
     ParameterSpec("filter.gap_s", 0.1, "A gap between samples longer than this (s) restarts the filters.", 1e-4, 60.0),
     ParameterSpec(
         "filter.use_measured_rate",
@@ -280,6 +288,7 @@ def estimator_config(values: Mapping[str, Any]) -> EstimatorConfig:
         gap_s=full["filter.gap_s"],
         fixed_lag_s=full["filter.fixed_lag_s"],
         estimate_noise=full["filter.estimate_noise"],
+        outlier_gate_sigma=full["filter.outlier_gate_sigma"],
     )
     offset_filter = FilterConfig(
         model=full["filter.model"],

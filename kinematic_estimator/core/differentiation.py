@@ -114,7 +114,7 @@ _CACHE_SIZE = 8  # (F, Q) entries kept, keyed by dt_ns
 _CHUNK = 1 << 16  # samples per chunk of the offline mean passes
 _CONVERGED_TOL = 1e-12  # relative change at which the offline Riccati recursion counts as steady
 _TWO_PI = 2.0 * math.pi
-_COUNTERS = ("accepted", "reinitialised", "duplicate", "out_of_order", "nonfinite")
+_COUNTERS = ("accepted", "reinitialised", "duplicate", "out_of_order", "nonfinite", "outlier")
 
 
 def model_order(model: str) -> int:
@@ -146,6 +146,9 @@ class FilterConfig:
         gap_s: a time gap larger than this (s) re-initialises the filter, in (0, 3600].
         fixed_lag_s: fixed-lag smoothing delay (s), in [0, 10]; 0 = plain causal filter.
         estimate_noise: estimate ``noise_rad`` from the data (online: sliding window of 200 samples).
+        outlier_gate_sigma: an angle whose innovation exceeds this many predicted standard deviations
+            is rejected as an outlier (state unchanged); :data:`OUTLIER_RESTART` of them in a row are
+            a real jump and restart the filter from the measurement. 0 disables the gate.
     """
 
     model: str = "constant_jerk"
@@ -155,6 +158,7 @@ class FilterConfig:
     gap_s: float = 0.1
     fixed_lag_s: float = 0.0
     estimate_noise: bool = False
+    outlier_gate_sigma: float = 10.0
 
     def __post_init__(self) -> None:
         """Validate every field; raise ValueError naming the field and its allowed range."""
@@ -164,6 +168,7 @@ class FilterConfig:
         _check_number("rate_noise_rad_s", self.rate_noise_rad_s, 0.0, 1e3)
         _check_number("gap_s", self.gap_s, 0.0, 3600.0)
         _check_number("fixed_lag_s", self.fixed_lag_s, 0.0, 10.0, low_open=False)
+        _check_number("outlier_gate_sigma", self.outlier_gate_sigma, 0.0, 1e6, low_open=False)
         if not isinstance(self.estimate_noise, bool):
             raise ValueError(f"estimate_noise must be True or False, got {self.estimate_noise!r}")
 
@@ -181,6 +186,14 @@ class UpdateStatus(enum.Enum):
     REJECTED_DUPLICATE = "duplicate"  # stamp equal to the last accepted one
     REJECTED_OUT_OF_ORDER = "out_of_order"  # stamp older than the last accepted one
     REJECTED_NONFINITE = "nonfinite"  # angle or rate NaN or infinite
+    REJECTED_OUTLIER = "outlier"  # innovation beyond the gate (one wrong sample must not steer the filter)
+
+
+#: Consecutive outliers after which the filter believes the measurements and restarts from them.
+OUTLIER_RESTART = 5
+#: An outlier is also at least this far (rad) from the prediction, so that a sensor noisier than
+#: configured (noise_rad too small) is not taken for a stream of outliers.
+OUTLIER_FLOOR_RAD = 0.2
 
 
 # ---------------------------------------------------------------------------------------------
@@ -521,6 +534,7 @@ class AngleFilter:
         self._since_noise = 0
         self._q_coef: tuple[float, ...] = ()
         self._cache: dict[int, tuple[tuple[float, ...], tuple[float, ...]]] = {}
+        self._outliers_in_row = 0
 
     @property
     def config(self) -> FilterConfig:
@@ -536,7 +550,7 @@ class AngleFilter:
     def counters(self) -> dict[str, int]:
         """Samples by outcome: accepted (including reinitialised), reinitialised, and the rejections.
 
-        ``accepted + duplicate + out_of_order + nonfinite`` is the number of :meth:`update` calls.
+        ``accepted + duplicate + out_of_order + nonfinite + outlier`` is the number of :meth:`update` calls.
         """
         return dict(self._counts)
 
@@ -560,6 +574,13 @@ class AngleFilter:
         angle = float(angle_rad)
         rate = None if rate_rad_s is None else float(rate_rad_s)
         status = self._classify(stamp, angle, rate)
+        if status is UpdateStatus.ACCEPTED and self._is_outlier(stamp, angle):
+            self._outliers_in_row += 1
+            status = UpdateStatus.REJECTED_OUTLIER
+            if self._outliers_in_row >= OUTLIER_RESTART:
+                status = UpdateStatus.REINITIALISED
+        if status is UpdateStatus.ACCEPTED or status is UpdateStatus.REINITIALISED:
+            self._outliers_in_row = 0
         self._counts[status.value] += 1
         if status is UpdateStatus.ACCEPTED or status is UpdateStatus.REINITIALISED:
             if status is UpdateStatus.REINITIALISED:
@@ -583,6 +604,17 @@ class AngleFilter:
         if stamp < last:
             return UpdateStatus.REJECTED_OUT_OF_ORDER
         return UpdateStatus.ACCEPTED
+
+    def _is_outlier(self, stamp: int, angle: float) -> bool:
+        """Whether the angle's innovation is beyond the gate (in predicted standard deviations)."""
+        gate = self._config.outlier_gate_sigma
+        if gate <= 0.0 or not self._q_coef:  # no process noise yet: the second sample after a start
+            return False
+        taylor, q = self._model(stamp - self._last)  # type: ignore[operator]
+        predicted = self._predict_mean(self._x, taylor)[0]
+        variance = self._predict_cov(self._p, taylor, q)[0] + self._r
+        innovation = wrap_angle(angle - predicted)
+        return innovation * innovation > max(gate * gate * variance, OUTLIER_FLOOR_RAD * OUTLIER_FLOOR_RAD)
 
     def _reinitialise(self, stamp: int, angle: float, rate: float | None) -> None:
         self._x, self._p = _initial_state(self._n, angle, rate, self._r, self._r_rate)

@@ -17,14 +17,22 @@ feeds it a bag. Per sample it
 
 Step 5 runs on a batch (:meth:`EstimatorPipeline.solve`), so an offline driver can solve thousands
 of samples per numpy call and get the same numbers as the node.
+
+Cost (``python -m bench.bench_offline``): the per-sample path is plain Python around the filters'
+float kernels, so it avoids numpy calls per sample where it can: a sample's angle, rate and
+acceleration are rows of one (3, 2) block, the fixed (parameter) arm offset is one shared,
+read-only (3, 2) block for every sample, frozen records are filled without their generated
+``__init__``, and the validity counters are counted per batch with numpy.
 """
 
 from __future__ import annotations
 
 import collections
 import enum
-from collections.abc import Sequence
+import math
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
+from typing import TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -33,6 +41,8 @@ from kinematic_estimator.core import kinematics
 from kinematic_estimator.core.config import EstimatorConfig
 from kinematic_estimator.core.differentiation import AngleFilter, UpdateStatus
 from kinematic_estimator.core.pairing import ApproximateTimePairer, Pair, Side
+
+_T = TypeVar("_T")
 
 __all__ = [
     "EstimatorPipeline",
@@ -111,6 +121,18 @@ class EstimatorPipeline:
         self.counters = PipelineCounters()
         self.reconfigure(config)
 
+    @property
+    def config(self) -> EstimatorConfig:
+        """The configuration in use (assigning one applies it without a restart; see :meth:`reconfigure`)."""
+        return self._config
+
+    @config.setter
+    def config(self, config: EstimatorConfig) -> None:
+        self._config = config
+        self._lag_ns = round(config.filter.fixed_lag_s * 1e9)
+        self._gap_ns = config.filter.gap_s * 1e9
+        self._fixed_offset = _fixed_offset(config)
+
     def reconfigure(self, config: EstimatorConfig) -> None:
         """Apply a new configuration; the filters, pairing and sliding reference restart."""
         self.config = config
@@ -164,7 +186,7 @@ class EstimatorPipeline:
         Call :meth:`solve` on the returned samples (possibly with others) to get estimates.
         """
         self.counters.received[side] += 1
-        if not np.isfinite(angle_rad) or (rate_rad_s is not None and not np.isfinite(rate_rad_s)):
+        if not math.isfinite(angle_rad) or (rate_rad_s is not None and not math.isfinite(rate_rad_s)):
             return self._reject(InputEvent.NONFINITE), []
         if not self.config.use_measured_rate:
             rate_rad_s = None
@@ -179,6 +201,8 @@ class EstimatorPipeline:
         if reason is not None:
             return self._reject(InputEvent(reason)), []
         self._newest_ns = stamp_ns if self._newest_ns is None else max(self._newest_ns, stamp_ns)
+        if not pairs:
+            return event, []
         samples: list[FilteredSample] = []
         for pair in pairs:
             samples.extend(self._on_pair(pair))
@@ -223,7 +247,7 @@ class EstimatorPipeline:
             return []
         if len(samples) == 1:
             return self._solve_one(samples[0])
-        stacked = {name: np.stack([getattr(s, name) for s in samples]) for name in _ARRAY_FIELDS}
+        stacked = _stack(samples)
         theta_ref, l_ref = self._reference if self._reference is not None else (stacked["theta"], stacked["theta"])
         solution = kinematics.solve(
             stacked["theta"],
@@ -239,9 +263,9 @@ class EstimatorPipeline:
         )
         if self._reference is None:
             solution = self._take_reference(stacked["theta"], solution)
-        estimates = [ObjectEstimate(s, _row(solution, i)) for i, s in enumerate(samples)]
-        self._count(estimates)
-        return estimates
+        rows = _rows(solution)
+        self._count_batch(solution.flags)
+        return [_frozen(ObjectEstimate, sample=s, solution=row) for s, row in zip(samples, rows, strict=True)]
 
     def _solve_one(self, sample: FilteredSample) -> list[ObjectEstimate]:
         """The node's case: one sample, plain-float kinematics (same numbers as the batch path)."""
@@ -261,9 +285,8 @@ class EstimatorPipeline:
         if self._reference is None:
             solution = self._take_reference(sample.theta[None], _batch_of_one(solution))
             solution = _row(solution, 0)
-        estimates = [ObjectEstimate(sample, solution)]
-        self._count(estimates)
-        return estimates
+        self._count_one(int(solution.flags))
+        return [_frozen(ObjectEstimate, sample=sample, solution=solution)]
 
     # -- internals -------------------------------------------------------------------------
     def _reject(self, event: InputEvent) -> InputEvent:
@@ -278,9 +301,9 @@ class EstimatorPipeline:
         samples: list[FilteredSample] = []
         if self._is_gap(pair.stamp_ns):
             samples.extend(self.flush())  # the lagged samples must go out before the filters restart
-        measurements = sorted(
-            ((pair.right_stamp_ns, Side.RIGHT, pair.right), (pair.left_stamp_ns, Side.LEFT, pair.left))
-        )
+        right = (pair.right_stamp_ns, Side.RIGHT, pair.right)
+        left = (pair.left_stamp_ns, Side.LEFT, pair.left)
+        measurements = (left, right) if pair.left_stamp_ns < pair.right_stamp_ns else (right, left)  # stamp order
         for stamp_ns, side, (angle, rate) in measurements:
             status = self._filters[side].update(stamp_ns, angle, rate)
             if status is UpdateStatus.REINITIALISED:
@@ -300,7 +323,7 @@ class EstimatorPipeline:
         newest = self._newest_pair_ns
         if newest is None:
             return []
-        lag_ns = round(self.config.filter.fixed_lag_s * 1e9)
+        lag_ns = self._lag_ns
         samples: list[FilteredSample] = []
         while self._pending_ns and self._pending_ns[0] <= newest - lag_ns:
             stamp_ns = self._pending_ns[0]
@@ -318,20 +341,26 @@ class EstimatorPipeline:
 
     def _is_gap(self, stamp_ns: int) -> bool:
         last = self._filters[0].last_stamp_ns
-        return last is not None and stamp_ns - last > self.config.filter.gap_s * 1e9
+        return last is not None and stamp_ns - last > self._gap_ns
 
     def _sample_at(self, stamp_ns: int) -> FilteredSample | None:
-        states = [f.state_at(stamp_ns) for f in self._filters]
-        if states[0] is None or states[1] is None:
+        right, left = self._filters
+        state_r, state_l = right.state_at(stamp_ns), left.state_at(stamp_ns)
+        if state_r is None or state_l is None:
             self.counters.dropped_on_reset += 1
             return None
+        block = np.empty((3, 2))  # rows: angle, rate, accel; columns: right, left
+        block[:, 0], block[:, 1] = state_r, state_l
         offset = self._offset_at(stamp_ns)
-        warming = any(start is None or stamp_ns - start < self.config.warmup_ns for start in self._filter_start_ns)
-        return FilteredSample(
+        start_r, start_l = self._filter_start_ns
+        warmup = self.config.warmup_ns
+        warming = start_r is None or stamp_ns - start_r < warmup or start_l is None or stamp_ns - start_l < warmup
+        return _frozen(
+            FilteredSample,
             stamp_ns=stamp_ns,
-            theta=np.array([states[0][0], states[1][0]]),
-            theta_rate=np.array([states[0][1], states[1][1]]),
-            theta_accel=np.array([states[0][2], states[1][2]]),
+            theta=block[0],
+            theta_rate=block[1],
+            theta_accel=block[2],
             offset=offset[0],
             offset_rate=offset[1],
             offset_accel=offset[2],
@@ -342,7 +371,8 @@ class EstimatorPipeline:
         """(offset, rate, accel) rows, shape (3, 2): measured when live, else the fixed parameter.
 
         A live offset older than the stale timeout, or not yet known with ``source: topic``, is NaN:
-        the sample is then unusable rather than computed with an offset that may be wrong.
+        the sample is then unusable rather than computed with an offset that may be wrong. Without a
+        live offset, every sample shares one read-only block.
         """
         if self._live_offset:
             last = self._offset_filters[0].last_stamp_ns
@@ -351,11 +381,7 @@ class EstimatorPipeline:
             if fresh and states[0] is not None and states[1] is not None:
                 return np.stack(states, axis=-1)
             return np.full((3, 2), np.nan)
-        if self.config.offset_source == "topic":
-            return np.full((3, 2), np.nan)
-        fixed = np.zeros((3, 2))
-        fixed[0] = self.config.geometry.left_arm_offset_m
-        return fixed
+        return self._fixed_offset
 
     def _take_reference(
         self, theta: NDArray[np.float64], solution: kinematics.KinematicsSolution
@@ -368,16 +394,80 @@ class EstimatorPipeline:
         d = kinematics.sliding_displacement(theta, solution.l, *self._reference, self.config.geometry.arm_radius_m)
         return _replace(solution, d=d)
 
-    def _count(self, estimates: Sequence[ObjectEstimate]) -> None:
-        self.counters.estimates += len(estimates)
-        for estimate in estimates:
-            flags = kinematics.Validity(int(estimate.solution.flags))
-            for flag in kinematics.Validity:
-                if flag and flag in flags:
-                    self.counters.flagged[flag.name.lower()] += 1
+    def _count_one(self, flags: int) -> None:
+        """Count one estimate and its validity flags."""
+        self.counters.estimates += 1
+        if flags:
+            for bit, name in _FLAGS:
+                if flags & bit:
+                    self.counters.flagged[name] += 1
+
+    def _count_batch(self, flags: NDArray[np.int64]) -> None:
+        """Count a batch's estimates and flags: the counts of :meth:`_count_one` per estimate, and
+        new flag names entered in the order that would give (first estimate, then bit order)."""
+        self.counters.estimates += len(flags)
+        if not flags.any():
+            return
+        found = []
+        for order, (bit, name) in enumerate(_FLAGS):
+            hits = (flags & bit) != 0
+            count = int(np.count_nonzero(hits))
+            if count:
+                found.append((int(np.argmax(hits)), order, name, count))
+        for _first, _order, name, count in sorted(found):
+            self.counters.flagged[name] += count
 
 
 _ARRAY_FIELDS = ("theta", "theta_rate", "theta_accel", "offset", "offset_rate", "offset_accel")
+_OFFSET_FIELDS = ("offset", "offset_rate", "offset_accel")
+#: (bit, counter name) of every validity flag, in the enum's order.
+_FLAGS = tuple((int(flag), str(flag.name).lower()) for flag in kinematics.Validity if flag)
+_new = object.__new__
+
+
+def _frozen(cls: type[_T], fields: Iterable[tuple[str, object]] = (), /, **named: object) -> _T:
+    """``cls(**fields, **named)`` for a frozen dataclass without ``__post_init__``; every field given.
+
+    Fills the instance's ``__dict__`` at once instead of one ``object.__setattr__`` per field (the
+    generated ``__init__`` of a frozen dataclass): the same object, 4-5x faster to make.
+    """
+    obj = _new(cls)
+    obj.__dict__.update(fields, **named)
+    return obj
+
+
+def _fixed_offset(config: EstimatorConfig) -> NDArray[np.float64]:
+    """The (offset, rate, accel) block, shape (3, 2), of samples without a live offset: read-only, shared.
+
+    The parameter's offset with zero rate and acceleration, or NaN with ``source: topic`` (not known yet).
+    """
+    if config.offset_source == "topic":
+        block = np.full((3, 2), np.nan)
+    else:
+        block = np.zeros((3, 2))
+        block[0] = config.geometry.left_arm_offset_m
+    block.flags.writeable = False
+    return block
+
+
+def _stack(samples: Sequence[FilteredSample]) -> dict[str, NDArray[np.float64]]:
+    """The samples' arrays stacked, shape (N, 2) each; offsets shared by every sample stay (2,) (broadcast)."""
+    stacked = {name: np.array([getattr(s, name) for s in samples]) for name in _ARRAY_FIELDS[:3]}
+    first = samples[0]
+    shared = all(s.offset is first.offset for s in samples) and all(
+        s.offset_rate is first.offset_rate and s.offset_accel is first.offset_accel for s in samples
+    )
+    for name in _OFFSET_FIELDS:
+        stacked[name] = getattr(first, name) if shared else np.array([getattr(s, name) for s in samples])
+    return stacked
+
+
+def _rows(solution: kinematics.KinematicsSolution) -> list[kinematics.KinematicsSolution]:
+    """Every sample of a batch solution as its own solution (rows of the batch's arrays: views, scalars)."""
+    names = tuple(vars(solution))
+    columns = [list(v) for v in vars(solution).values()]
+    solution_type = kinematics.KinematicsSolution
+    return [_frozen(solution_type, zip(names, row, strict=True)) for row in zip(*columns, strict=True)]
 
 
 def _row(solution: kinematics.KinematicsSolution, index: int) -> kinematics.KinematicsSolution:

@@ -1,0 +1,75 @@
+"""``python -m bench``: every benchmark, one after the other (the machine's cores are shared), as tables.
+
+1. :mod:`bench.bench_node`: estimator_node's throughput and latency over DDS against a relay node.
+2. :mod:`bench.bench_offline`: ``msg_tools estimate`` against reading the bag; memory; the core alone;
+   where the time goes.
+3. :mod:`bench.bench_accuracy`: rates and accelerations at the default tuning against the best
+   tuning of each method, on the exact ground truth.
+
+``--quick`` is a smoke run (well under a minute); ``--only`` picks parts; ``--repeat N`` runs the
+node and offline measurements N times and keeps each one's best (a shared machine only ever makes a
+run worse); ``--what-if`` adds the what-if nodes to part 1 (``bench/*_node.py``). Child processes that start
+rclpy get ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` and ``ROS_DOMAIN_ID`` (from the environment,
+else one of 60-69). Nothing here asserts a time: the numbers are printed, with the targets beside them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from collections.abc import Callable, Sequence
+
+from bench import bench_accuracy, bench_node, bench_offline
+
+__all__ = ["PARTS", "main"]
+
+
+def _node(args: argparse.Namespace, command: str) -> None:
+    results = bench_node.run(args.quick, what_if=args.what_if, repeat=args.repeat)
+    bench_node.print_results(results, command)
+    bench_node.print_callbacks(bench_node.callback_costs(args.quick), results)
+
+
+def _offline(args: argparse.Namespace, command: str) -> None:
+    bench_offline.print_results(bench_offline.run(args.quick, repeat=args.repeat), command)
+
+
+def _accuracy(args: argparse.Namespace, command: str) -> None:
+    bench_accuracy.print_results(bench_accuracy.run(args.quick), command)
+    bench_accuracy.print_out_of_sample(bench_accuracy.out_of_sample(args.quick))
+
+
+PARTS: dict[str, Callable[[argparse.Namespace, str], None]] = {
+    "node": _node,
+    "offline": _offline,
+    "accuracy": _accuracy,
+}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the chosen parts; exit 1 if any of them failed (the others still run)."""
+    parser = argparse.ArgumentParser(prog="python -m bench", description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="smoke run: few pairs, small bags, coarse grids")
+    parser.add_argument("--only", nargs="+", choices=tuple(PARTS), default=list(PARTS), help="parts to run")
+    parser.add_argument("--repeat", type=int, default=1, help="node and offline runs: N times each, keep the best")
+    parser.add_argument("--what-if", action="store_true", help="node part: also the what-if nodes (bench/*_node.py)")
+    args = parser.parse_args(argv)
+    command = "python -m bench " + " ".join(sys.argv[1:] if argv is None else argv)
+    failed = []
+    start = time.monotonic()
+    for name in args.only:
+        part_start = time.monotonic()
+        try:
+            PARTS[name](args, command.strip())
+        except Exception as exc:  # report and go on: one broken part must not hide the others
+            failed.append(name)
+            print(f"\n!! part '{name}' failed: {type(exc).__name__}: {exc}", file=sys.stderr)
+        print(f"({name}: {time.monotonic() - part_start:.0f} s)\n")
+        sys.stdout.flush()
+    print(f"total {time.monotonic() - start:.0f} s" + (f"; FAILED: {', '.join(failed)}" if failed else ""))
+    return 1 if failed else 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

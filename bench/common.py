@@ -1,0 +1,149 @@
+"""Shared helpers of the benchmarks: child-process environment, /proc readings, tables.
+
+Every benchmark that starts rclpy in a child process confines it to loopback DDS and to one
+domain id (:func:`child_env`); CPU time and peak memory come from ``/proc`` (no psutil).
+"""
+
+from __future__ import annotations
+
+import cProfile
+import os
+import pstats
+import signal
+import subprocess
+import sys
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import numpy as np
+
+__all__ = [
+    "OUT_DIR",
+    "ROOT",
+    "child_env",
+    "cpu_seconds",
+    "domain_id",
+    "format_table",
+    "peak_rss_mb",
+    "percentiles",
+    "print_table",
+    "stage_times",
+    "stop_process",
+]
+
+ROOT = Path(__file__).resolve().parents[1]
+OUT_DIR = ROOT / "out" / "bench"
+_DEFAULT_DOMAINS = range(60, 70)  # the benchmarks' own domain ids, unless ROS_DOMAIN_ID is set
+_CLOCK_TICKS = os.sysconf("SC_CLK_TCK")
+
+
+def domain_id() -> int:
+    """``ROS_DOMAIN_ID`` from the environment, else one of 60-69 chosen by process id."""
+    value = os.environ.get("ROS_DOMAIN_ID")
+    if value:
+        return int(value)
+    return _DEFAULT_DOMAINS[os.getpid() % len(_DEFAULT_DOMAINS)]
+
+
+def child_env(domain: int) -> dict[str, str]:
+    """The environment of a child process: loopback DDS, ``domain``, this repository importable."""
+    env = dict(os.environ)
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    env["ROS_DOMAIN_ID"] = str(domain)
+    env["PYTHONPATH"] = os.pathsep.join(p for p in (str(ROOT), env.get("PYTHONPATH", "")) if p)
+    env["PYTHONUNBUFFERED"] = "1"
+    env.setdefault("RCUTILS_COLORIZED_OUTPUT", "0")
+    return env
+
+
+def cpu_seconds(pid: int | str = "self") -> float:
+    """User + system CPU time (s) of a process so far, from ``/proc/<pid>/stat`` (utime + stime)."""
+    text = Path(f"/proc/{pid}/stat").read_text()
+    fields = text[text.rindex(")") + 2 :].split()  # the command name may contain spaces
+    return (int(fields[11]) + int(fields[12])) / _CLOCK_TICKS
+
+
+def peak_rss_mb(pid: int | str = "self") -> float:
+    """Peak resident set size (MiB) of a process: ``VmHWM`` of ``/proc/<pid>/status``."""
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmHWM:"):
+            return int(line.split()[1]) / 1024.0
+    raise RuntimeError(f"no VmHWM in /proc/{pid}/status")
+
+
+def stop_process(process: subprocess.Popen, timeout_s: float = 10.0) -> int:
+    """SIGINT the process (a ROS node shuts down cleanly), SIGKILL it if stuck; its exit code."""
+    if process.poll() is None:
+        process.send_signal(signal.SIGINT)
+        try:
+            process.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            process.kill()
+            process.wait()
+    return process.returncode
+
+
+def percentiles(values: Sequence[float], points: Sequence[float]) -> list[float]:
+    """The given percentiles (0-100) of ``values``; NaN for each when there are none."""
+    if len(values) == 0:
+        return [float("nan")] * len(points)
+    return [float(v) for v in np.percentile(np.asarray(values, dtype=float), points)]
+
+
+def format_table(headers: Sequence[str], rows: Sequence[Sequence[object]]) -> str:
+    """A plain-text table: first column left-aligned, the others right-aligned."""
+    cells = [[str(h) for h in headers], *[[str(c) for c in row] for row in rows]]
+    widths = [max(len(row[i]) for row in cells) for i in range(len(headers))]
+
+    def line(row: Sequence[str]) -> str:
+        parts = [row[0].ljust(widths[0]), *(c.rjust(w) for c, w in zip(row[1:], widths[1:], strict=True))]
+        return "  ".join(parts).rstrip()
+
+    rule = "  ".join("-" * w for w in widths)
+    return "\n".join([line(cells[0]), rule, *(line(row) for row in cells[1:])])
+
+
+def print_table(headers: Sequence[str], rows: Sequence[Sequence[object]]) -> None:
+    """Print :func:`format_table` and flush (the benchmarks' output is read as it comes)."""
+    print(format_table(headers, rows))
+    sys.stdout.flush()
+
+
+def stage_times(
+    profiler: cProfile.Profile, stage_of: Callable[[tuple[str, int, str]], str | None], other: str
+) -> tuple[float, list[tuple[str, float]]]:
+    """A profile's own time grouped by stage: (total s, [(stage, s)] largest first).
+
+    ``stage_of(func)`` names the stage of a profiled function ``(file, line, name)``, or None for
+    one that does work on behalf of its callers (builtins, the Python runtime): its time is passed
+    on to its callers in proportion to the time each caller's calls took, recursively (memoised);
+    what reaches no staged caller (cycles, the top level) goes to ``other``.
+    """
+    stats = pstats.Stats(profiler).stats  # type: ignore[attr-defined]
+    memo: dict[tuple, dict[str, float]] = {}
+    active: set[tuple] = set()
+
+    def owners(func: tuple) -> dict[str, float]:
+        if func in memo:
+            return memo[func]
+        stage = stage_of(func)
+        if stage is not None:
+            memo[func] = {stage: 1.0}
+            return memo[func]
+        callers = stats[func][4] if func in stats else {}
+        weights = {c: v[2] for c, v in callers.items() if c not in active}
+        total = sum(weights.values())
+        out: dict[str, float] = {}
+        active.add(func)
+        for caller, weight in weights.items() if total > 0.0 else ():
+            for owner, share in owners(caller).items():
+                out[owner] = out.get(owner, 0.0) + share * weight / total
+        active.discard(func)
+        memo[func] = out or {other: 1.0}
+        return memo[func]
+
+    totals: dict[str, float] = {}
+    for func, entry in stats.items():
+        for owner, share in owners(func).items():
+            totals[owner] = totals.get(owner, 0.0) + entry[2] * share
+    return sum(totals.values()), sorted(totals.items(), key=lambda kv: -kv[1])

@@ -1,0 +1,307 @@
+"""Bad input: malformed messages and impossible geometry on a running estimator_node (real DDS),
+and every parameter with one bad value -- at start-up (validation, and the node's exit) and at run
+time (refused, the old value kept).
+
+Each message test replaces a few samples of an exact synthetic stream by bad ones and checks which
+configurations come out (exactly the stamps whose messages were good), that what comes out is the
+true configuration, and which counters the diagnostics show.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import yaml
+from diagnostic_msgs.msg import DiagnosticStatus
+from geometry_msgs.msg import Point
+from rcl_interfaces.msg import Parameter as ParameterMsg
+from rcl_interfaces.msg import ParameterType, ParameterValue
+from rcl_interfaces.srv import GetParameters, SetParameters
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Header
+from test_reliability_support import (
+    CONFIG,
+    ESTIMATOR,
+    Estimator,
+    assert_positions_match,
+    run_module,
+    stamps_of,
+    synthetic,
+)
+
+from kinematic_estimator.conversions import ns_to_stamp
+from kinematic_estimator.core.config import ParameterFileError, default_values, load_parameter_file
+from kinematic_estimator.core.pipeline import EstimatorPipeline, Side
+from ros_harness import ROOT, Probe, ros_args, start_node
+
+NEGATIVE_GEOMETRY = (-3.0, -2.25)  # both contacts under the arms: l2 < 0, an impossible hold
+
+# One bad value for every parameter of config/estimator.yaml (the test below checks the coverage).
+BAD_VALUES: dict[str, Any] = {
+    "arm_radius": -0.5,
+    "left_arm_offset": [200.0, 0.0],
+    "left_arm_offset_source": "sideways",
+    "link_lengths": [0.9, -1.0],
+    "input_mode": "force",
+    "base_frame_id": 42,
+    "sync.queue_size": 0,
+    "sync.slop_s": 2.0,
+    "filter.model": "spline",
+    "filter.noise_rad": 0.0,
+    "filter.estimate_noise": "maybe",
+    "filter.bandwidth_hz": 1000.0,
+    "filter.fixed_lag_s": -0.1,
+    "filter.gap_s": 0.0,
+    "filter.outlier_gate_sigma": -1.0,
+    "filter.use_measured_rate": 1,
+    "filter.rate_noise_rad_s": -1.0,
+    "filter.warmup_s": 11.0,
+    "arms.offset_noise_m": 0.0,
+    "singularity_threshold": 0.0,
+    "time_jump_threshold_s": 0.0,
+    "stale_timeout_s": math.inf,
+    "diagnostics_period_s": 5.0,
+    "publish_markers": "sometimes",
+}
+
+
+def params_file(path: Path, values: dict[str, Any]) -> Path:
+    """A ROS 2 parameter file for estimator_node, nested by dots as config/estimator.yaml is."""
+    tree: dict[str, Any] = {}
+    for name, value in values.items():
+        *parents, leaf = name.split(".")
+        node = tree
+        for parent in parents:
+            node = node.setdefault(parent, {})
+        node[leaf] = value
+    path.write_text(yaml.safe_dump({"estimator_node": {"ros__parameters": tree}}))
+    return path
+
+
+# --------------------------------------------------------------------------------------------
+# messages
+# --------------------------------------------------------------------------------------------
+
+
+def joint_state(stamp_ns: int, position: list[float], velocity: list[float] = ()) -> JointState:
+    return JointState(header=Header(stamp=ns_to_stamp(stamp_ns)), position=position, velocity=list(velocity))
+
+
+def test_bad_joint_states_are_rejected_counted_and_never_published(probe: Probe, tmp_path: Path) -> None:
+    traj = synthetic(2.0)
+    stamps = traj.stamps_ns.tolist()
+    future_ns = time.time_ns() + 3600 * 10**9  # an hour ahead of the node's (wall) clock
+    bad = {  # sample -> the right message sent instead of the good one
+        20: lambda s, a: joint_state(s, []),
+        30: lambda s, a: joint_state(0, [a]),
+        40: lambda s, a: joint_state(future_ns, [a]),
+        50: lambda s, a: joint_state(s, [1e6]),
+        60: lambda s, a: joint_state(s, [math.inf]),
+        70: lambda s, a: joint_state(s, [a], [math.nan]),
+        90: lambda s, a: joint_state(s, [-7.0]),
+    }
+    extra_elements = 80  # position [theta, 99, -5]: one contact per message, the rest ignored
+    tail = [stamps[-1] + (30 + k) * 10**7 for k in range(20)]  # after a 0.3 s gap: impossible angles
+    params = {"diagnostics_period_s": 0.2, "stale_timeout_s": 5.0}
+    with start_node(ESTIMATOR, ros_args(params), tmp_path / "estimator.log"):
+        est = Estimator(probe)
+        start = time.monotonic()
+        for i, stamp in enumerate(stamps):
+            right, left = float(traj.measured[i, 0]), float(traj.measured[i, 1])
+            make = bad.get(i)
+            msg = (
+                make(stamp, right)
+                if make
+                else joint_state(stamp, [right, 99.0, -5.0] if i == extra_elements else [right])
+            )
+            est.send(0, msg)
+            est.send(1, joint_state(stamp, [left]))
+            est.pace(start, i, 100.0)
+        for stamp in tail:
+            for side in (0, 1):
+                est.send(side, joint_state(stamp, [NEGATIVE_GEOMETRY[side]]))
+            est.probe.spin_for(0.01)
+        last = est.settle(0.2)
+    assert stamps_of(est.configs) == [s for i, s in enumerate(stamps) if i not in bad]
+    assert_positions_match(est.configs, traj)  # including sample 80: theta1 is position[0]
+    inputs, pairing = last["tactile inputs"], last["pairing"]
+    rejected = {k.removeprefix("rejected "): int(v) for k, v in inputs.items() if k.startswith("rejected ")}
+    assert rejected == {
+        "empty_position": 1,
+        "zero_stamp": 1,
+        "future_stamp": 1,
+        "angle_out_of_range": 2,
+        "nonfinite": 2,
+    }
+    assert inputs["time jumps"] == "0"  # the future stamp did not pass for a jump backwards
+    assert last["differentiation filter"]["filter restarts"] == "4"  # the start, and the 0.3 s gap
+    assert pairing["unpaired"] == str(len(bad))  # each bad right message's left partner
+    assert pairing["paired"] == str(len(stamps) - len(bad) + len(tail))
+    assert pairing["published"] == str(len(stamps) - len(bad))
+    assert last["geometry"]["samples negative_length"] == str(len(tail))
+    assert est.latest_level("geometry") == (DiagnosticStatus.ERROR, "negative link length: angles inconsistent")
+    assert est.latest_level("tactile inputs") == (DiagnosticStatus.WARN, "inputs rejected")
+    log = (tmp_path / "estimator.log").read_text()
+    assert "is outside +-2 pi" in log and "far ahead of the node clock" in log and "NEGATIVE_LENGTH" in log
+
+
+def test_bad_contact_points_are_rejected_and_counted(probe: Probe, tmp_path: Path) -> None:
+    traj = synthetic(1.0)
+    stamps = traj.stamps_ns.tolist()
+    r = CONFIG.geometry.arm_radius_m
+    bad = {20: (0.0, 0.0), 30: (1e-3, 1e-3), 40: (math.nan, r), 50: (math.inf, math.inf)}  # at the centre, NaN, inf
+    far = 60  # ten radii out along the right direction: the angle is still defined, and right
+    params = {"input_mode": "point", "diagnostics_period_s": 0.2}
+    with start_node(ESTIMATOR, ros_args(params), tmp_path / "estimator.log"):
+        est = Estimator(probe, mode="point")
+        start = time.monotonic()
+        for i, stamp in enumerate(stamps):
+            right = est.message(stamp, float(traj.measured[i, 0]))
+            if i in bad:
+                right.point = Point(x=bad[i][0], y=bad[i][1])
+            elif i == far:
+                right.point = Point(x=10 * right.point.x, y=10 * right.point.y)
+            est.send(0, right)
+            est.send(1, est.message(stamp, float(traj.measured[i, 1])))
+            est.pace(start, i, 100.0)
+        last = est.settle(0.2)
+    assert stamps_of(est.configs) == [s for i, s in enumerate(stamps) if i not in bad]
+    assert_positions_match(est.configs, traj)
+    inputs = last["tactile inputs"]
+    assert (inputs["rejected point_at_centre"], inputs["rejected nonfinite"]) == ("2", "2")
+    assert last["pairing"]["unpaired"] == str(len(bad))
+
+
+def test_one_in_range_outlier_does_not_corrupt_the_estimates_after_it() -> None:
+    traj = synthetic(3.0)
+    pipeline, published = EstimatorPipeline(CONFIG), {}
+    for i, stamp in enumerate(traj.stamps_ns.tolist()):
+        angles = (0.5, 2.6) if i == 150 else traj.theta[i]  # one sample of both sensors wrong by ~1.5 rad
+        for side in (Side.RIGHT, Side.LEFT):
+            _event, samples = pipeline.add_angle(side, stamp, float(angles[side]))
+            published.update({e.stamp_ns: e for e in pipeline.solve(samples) if e.usable})
+    outlier = published.get(int(traj.stamps_ns[150]))
+    assert outlier is None or np.allclose(outlier.sample.theta, traj.theta[150], atol=0.01)  # not published wrong
+    for i in range(151, 160):
+        estimate = published[int(traj.stamps_ns[i])]
+        np.testing.assert_allclose(estimate.sample.theta, traj.theta[i], atol=0.01)
+
+
+# --------------------------------------------------------------------------------------------
+# parameters
+# --------------------------------------------------------------------------------------------
+
+
+def test_every_parameter_of_the_config_file_has_a_bad_value_here() -> None:
+    document = yaml.safe_load((ROOT / "config" / "estimator.yaml").read_text())
+
+    def names(tree: dict, prefix: str = "") -> set[str]:
+        out: set[str] = set()
+        for key, value in tree.items():
+            out |= names(value, f"{prefix}{key}.") if isinstance(value, dict) else {f"{prefix}{key}"}
+        return out
+
+    assert names(document["estimator_node"]["ros__parameters"]) == set(BAD_VALUES) == set(default_values())
+
+
+@pytest.mark.parametrize("name", sorted(BAD_VALUES))
+def test_one_bad_value_in_a_parameter_file_is_refused_naming_it(name: str, tmp_path: Path) -> None:
+    path = params_file(tmp_path / "bad.yaml", {name: BAD_VALUES[name]})
+    with pytest.raises(ParameterFileError) as excinfo:
+        load_parameter_file(path)
+    text = str(excinfo.value)
+    assert name in text and str(path) in text and "\n" not in text
+
+
+NODE_REFUSALS = [  # (file content under ros__parameters, what the one-line refusal names)
+    ({"arm_radius": -0.5}, "arm_radius"),
+    ({"sync.queue_size": 0}, "sync.queue_size"),
+    ({"filter.model": "spline"}, "filter.model"),
+    ({"link_lengths": [0.9]}, "link_lengths"),
+    ({"publish_markers": "sometimes"}, "publish_markers"),
+    ({"stale_timeout_s": math.inf}, "stale_timeout_s"),
+    ({"left_arm_offset": [0.05, 0.0]}, "left_arm_offset"),  # each in range, together the arms overlap
+]
+
+
+@pytest.mark.parametrize(("values", "named"), NODE_REFUSALS, ids=[n for _v, n in NODE_REFUSALS])
+def test_node_refuses_a_bad_parameter_file_with_one_line_and_exit_2(values: dict, named: str, tmp_path: Path) -> None:
+    path = params_file(tmp_path / "bad.yaml", values)
+    started = time.monotonic()
+    result = run_module(ESTIMATOR, ros_args(params_file=path))
+    assert time.monotonic() - started < 5.0
+    assert_one_line_refusal(result, named)
+
+
+def assert_one_line_refusal(result: Any, named: str) -> None:
+    lines = [line for line in (result.stdout + result.stderr).splitlines() if line.strip()]
+    assert result.returncode == 2, lines
+    assert len(lines) == 1 and lines[0].startswith("estimator_node: refusing to start: ") and named in lines[0], lines
+
+
+def test_node_refuses_files_rcl_cannot_parse_and_never_executes_a_python_tag(tmp_path: Path) -> None:
+    marker = tmp_path / "executed"
+    mixed = tmp_path / "mixed.yaml"  # rcl's parser refuses a sequence of mixed types
+    mixed.write_text("estimator_node:\n  ros__parameters:\n    link_lengths: [0.9, 1]\n")
+    assert_one_line_refusal(run_module(ESTIMATOR, ros_args(params_file=mixed)), "mixed.yaml")
+    tagged = tmp_path / "tagged.yaml"
+    tagged.write_text(
+        f"estimator_node:\n  ros__parameters:\n    arm_radius: !!python/object/apply:os.system ['touch {marker}']\n"
+    )
+    assert_one_line_refusal(run_module(ESTIMATOR, ros_args(params_file=tagged)), "arm_radius")
+    with pytest.raises(ParameterFileError, match="not valid YAML"):  # msg_tools estimate --params: safe_load
+        load_parameter_file(tagged)
+    assert not marker.exists()
+
+
+def _parameter_value(value: Any) -> ParameterValue:
+    if isinstance(value, bool):
+        return ParameterValue(type=ParameterType.PARAMETER_BOOL, bool_value=value)
+    if isinstance(value, int):
+        return ParameterValue(type=ParameterType.PARAMETER_INTEGER, integer_value=value)
+    if isinstance(value, float):
+        return ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=value)
+    if isinstance(value, str):
+        return ParameterValue(type=ParameterType.PARAMETER_STRING, string_value=value)
+    return ParameterValue(type=ParameterType.PARAMETER_DOUBLE_ARRAY, double_array_value=[float(v) for v in value])
+
+
+def _value_of(value: ParameterValue) -> Any:
+    fields = {1: "bool_value", 2: "integer_value", 3: "double_value", 4: "string_value", 8: "double_array_value"}
+    got = getattr(value, fields[value.type])
+    return list(got) if value.type == ParameterType.PARAMETER_DOUBLE_ARRAY else got
+
+
+def test_bad_values_at_run_time_are_refused_and_the_old_ones_kept(probe: Probe, tmp_path: Path) -> None:
+    good = params_file(tmp_path / "good.yaml", {"diagnostics_period_s": 0.2, "singularity_treshold": 0.1})
+    with start_node(ESTIMATOR, ros_args(params_file=good), tmp_path / "estimator.log"):
+        est = Estimator(probe)
+        names = sorted(BAD_VALUES)
+        before = [_value_of(v) for v in _get(probe, names)]
+        for name in names:
+            request = SetParameters.Request(
+                parameters=[ParameterMsg(name=name, value=_parameter_value(BAD_VALUES[name]))]
+            )
+            result = probe.call(SetParameters, "/estimator_node/set_parameters", request).results[0]
+            assert not result.successful, name
+            assert name in result.reason or result.reason.startswith("Wrong parameter type"), result.reason
+        assert [_value_of(v) for v in _get(probe, names)] == before
+        traj = synthetic(0.5)
+        start = time.monotonic()
+        for i, stamp in enumerate(traj.stamps_ns.tolist()):
+            for side in (0, 1):
+                est.send(side, est.message(stamp, float(traj.measured[i, side])))
+            est.pace(start, i, 100.0)
+        last = est.settle(0.2)
+    assert stamps_of(est.configs) == traj.stamps_ns.tolist()  # still working, as configured before
+    assert last["differentiation filter"]["filter restarts"] == "2"  # no refused change restarted anything
+    assert "ignoring unknown parameter(s): singularity_treshold" in (tmp_path / "estimator.log").read_text()
+
+
+def _get(probe: Probe, names: list[str]) -> list[ParameterValue]:
+    return probe.call(GetParameters, "/estimator_node/get_parameters", GetParameters.Request(names=names)).values
