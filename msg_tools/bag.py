@@ -78,6 +78,7 @@ __all__ = [
     "RawMessage",
     "TopicInfo",
     "bag_info",
+    "decode_message",
     "format_info",
 ]
 
@@ -781,6 +782,24 @@ def _natural_key(name: str) -> list[Any]:
 # --------------------------------------------------------------------------------------------
 
 
+def decode_message(raw: RawMessage, msg_class: type, where: object = "") -> Any:
+    """Deserialise one raw message with rclpy; bytes that are not ``msg_class`` raise MessageDecodeError.
+
+    Args:
+        raw: the message as read from a bag.
+        msg_class: its rclpy message class.
+        where: the bag (or anything naming the source) for the error message.
+    """
+    from rclpy.serialization import deserialize_message
+
+    try:
+        return deserialize_message(raw.data, msg_class)
+    except Exception as exc:  # rclpy raises RMWError (a RuntimeError) with the rmw's reason
+        raise MessageDecodeError(
+            f"{where}: message on {raw.topic!r} at {raw.log_time_ns} ns does not deserialise as {raw.type}: {exc}"
+        ) from None
+
+
 class BagReader:
     """Read a rosbag2 MCAP bag (directory or bare ``.mcap``) as a context manager.
 
@@ -965,23 +984,13 @@ class BagReader:
             UnknownMessageTypeError: at the first message whose type cannot be imported.
             MessageDecodeError: bytes that do not deserialise as the topic's type.
         """
-        from rclpy.serialization import deserialize_message
-
         formats = {t.name: t.serialization_format for t in self._info.topics}
         for raw in self.messages(start_ns, end_ns):
             if formats.get(raw.topic, "cdr") != "cdr":
                 raise MessageDecodeError(
                     f"{self._path}: topic {raw.topic!r} is serialised as {formats[raw.topic]!r}, not cdr"
                 )
-            cls = self._class_for(raw)
-            try:
-                msg = deserialize_message(raw.data, cls)
-            except Exception as exc:
-                raise MessageDecodeError(
-                    f"{self._path}: message on {raw.topic!r} at {raw.log_time_ns} ns does not "
-                    f"deserialise as {raw.type}: {exc}"
-                ) from None
-            yield raw, msg
+            yield raw, decode_message(raw, self._class_for(raw), self._path)
 
     def _class_for(self, raw: RawMessage) -> type:
         cls = self._classes.get(raw.type)

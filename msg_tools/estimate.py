@@ -30,7 +30,7 @@ from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
-from rclpy.serialization import deserialize_message, serialize_message
+from rclpy.serialization import serialize_message
 
 from kinematic_estimator import conversions
 from kinematic_estimator.conversions import _MARKER_PERIOD_NS  # the builder's marker throttle
@@ -40,7 +40,7 @@ from kinematic_estimator.core.kinematics import ArmGeometry
 from kinematic_estimator.core.pairing import ApproximateTimePairer
 from kinematic_estimator.core.pipeline import EstimatorPipeline, FilteredSample, ObjectEstimate, Side
 from msg_tools import typesupport
-from msg_tools.bag import BagReader, BagWriter, RawMessage
+from msg_tools.bag import BagReader, BagWriter, RawMessage, decode_message
 from msg_tools.errors import BagError
 from msg_tools.typesupport import get_message_class, serialize
 
@@ -370,7 +370,7 @@ def _inputs(
     for raw in reader.messages():
         if raw.topic in sides:
             summary.inputs += 1
-            msg = deserialize_message(raw.data, classes[raw.topic])
+            msg = decode_message(raw, classes[raw.topic], reader.info.path)
             try:
                 if mode == "angle":
                     stamp_ns, angle, rate = conversions.joint_state_to_angle(msg)
@@ -382,7 +382,7 @@ def _inputs(
                 continue
             yield _Input(sides[raw.topic], stamp_ns, (angle, rate))
         elif raw.topic == "/arms/left_offset":
-            msg = deserialize_message(raw.data, offset_class)
+            msg = decode_message(raw, offset_class, reader.info.path)
             yield _Input(None, conversions.stamp_to_ns(msg.header.stamp), (msg.point.x, msg.point.y))
         elif raw.topic.startswith("/ground_truth/"):
             passthrough(raw)

@@ -399,17 +399,7 @@ EXPECTED = {
     "split_missing": (1, 1, 1),
     "garbage_cdr": (0, 1, 1),
 }
-ESTIMATE_BUG = pytest.mark.xfail(
-    strict=True,
-    raises=RuntimeError,
-    reason="known bug: msg_tools/estimate.py _inputs() calls deserialize_message unguarded; rclpy's RMWError "
-    "escapes as a traceback instead of a MessageDecodeError",
-)
-CASES = [
-    pytest.param(kind, command, marks=[ESTIMATE_BUG] if (kind, command) == ("garbage_cdr", "estimate") else [])
-    for kind in EXPECTED
-    for command in ("info", "echo", "estimate")
-]
+CASES = [pytest.param(kind, command) for kind in EXPECTED for command in ("info", "echo", "estimate")]
 
 
 @pytest.mark.parametrize(("kind", "command"), CASES)
