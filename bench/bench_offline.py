@@ -329,7 +329,7 @@ _STAGES = (  # (stage, path fragments); the first match wins
     ("write bag (mcap writer, BagWriter)", ("mcap/writer", "mcap/_chunk_builder", "mcap/records", "mcap/data_stream")),
     ("read bag (mcap records, BagReader)", ("msg_tools/bag.py", "mcap/")),
     ("serialise output (typesupport.serialize)", ("msg_tools/typesupport.py", "rosidl_parser")),
-    ("build output messages (conversions, msg classes)", ("conversions.py", "_msgs/msg/", "builtin_interfaces")),
+    ("conversions (input decode, marker messages)", ("conversions.py",)),
     ("filters (differentiation)", ("core/differentiation.py",)),
     ("pairing", ("core/pairing.py",)),
     ("kinematics", ("core/kinematics.py",)),
@@ -344,7 +344,7 @@ def _stage(func: tuple[str, int, str]) -> str | None:
     filename, _line, name = func
     if filename == "~":  # a builtin: by name, or charged to its callers
         if "rclpy_deserialize" in name:
-            return "deserialise input (rclpy)"
+            return "deserialise input (rclpy, msg classes)"
         if "rclpy_serialize" in name:
             return "serialise output (typesupport.serialize)"
         if "compress" in name:
@@ -352,6 +352,8 @@ def _stage(func: tuple[str, int, str]) -> str | None:
         return None
     if filename.endswith("msg_tools/bag.py") and name in _WRITER_FUNCTIONS:
         return _STAGES[0][0]
+    if "_msgs/msg/" in filename or "builtin_interfaces" in filename:
+        return None  # message classes: made by deserialisation (input) or by conversions (markers)
     for stage, fragments in _STAGES:
         if any(fragment in filename for fragment in fragments):
             return stage
