@@ -38,7 +38,6 @@ from __future__ import annotations
 
 import argparse
 import math
-import re
 import sys
 from collections.abc import Sequence
 from typing import Any
@@ -48,7 +47,7 @@ import rclpy.exceptions
 import rclpy.utilities
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PointStamped
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.executors import ExternalShutdownException
@@ -67,7 +66,6 @@ from kinematic_estimator import conversions
 from kinematic_estimator.core.config import (
     PARAMETERS,
     ParameterFileError,
-    ParameterSpec,
     check_parameter,
     estimator_config,
 )
@@ -80,6 +78,7 @@ from kinematic_estimator.core.pipeline import (
     Side,
 )
 from kinematic_estimator.diagnostics import FrequencyWindow, StatusBuilder
+from kinematic_estimator.ros_parameters import descriptor, rcl_error_text
 
 __all__ = ["EstimatorNode", "main"]
 
@@ -160,7 +159,13 @@ class EstimatorNode(Node):
     # -- set-up ----------------------------------------------------------------------------
     def _declare_parameters(self) -> None:
         for spec in PARAMETERS:
-            self.declare_parameter(spec.name, spec.default, _descriptor(spec))
+            self.declare_parameter(
+                spec.name,
+                spec.default,
+                descriptor(
+                    spec.description, spec.default, spec.low, spec.high, spec.choices, spec.length, not spec.dynamic
+                ),
+            )
 
     def _warn_unknown_parameters(self) -> None:
         """Name the overrides (parameter file, -p) that are no parameter of ours: a misspelt name
@@ -437,25 +442,6 @@ _FLAG_LEVELS = (
     (Validity.SLIPPING_OFF_1, DiagnosticStatus.WARN, "contact beyond link 1: slipping off the right arm"),
     (Validity.SLIPPING_OFF_2, DiagnosticStatus.WARN, "contact beyond link 2: slipping off the left arm"),
 )
-
-
-def _descriptor(spec: ParameterSpec) -> ParameterDescriptor:
-    """ParameterDescriptor with description and range (ranges apply to scalar numbers in ROS)."""
-    descriptor = ParameterDescriptor(description=spec.description, read_only=not spec.dynamic)
-    if spec.choices:
-        descriptor.additional_constraints = f"one of: {', '.join(spec.choices)}"
-    if spec.kind is float and spec.low is not None:
-        descriptor.floating_point_range = [FloatingPointRange(from_value=spec.low, to_value=spec.high)]
-    elif spec.kind is int and spec.low is not None:
-        descriptor.integer_range = [IntegerRange(from_value=int(spec.low), to_value=int(spec.high), step=1)]
-    elif spec.kind is list:
-        descriptor.additional_constraints = f"{spec.length} numbers, each in [{spec.low}, {spec.high}]"
-    return descriptor
-
-
-def rcl_error_text(exc: Exception) -> str:
-    """An rcl error on one line, without the C source locations rcl appends (", at file.c:123")."""
-    return re.sub(r", at \S+:\d+", "", " ".join(str(exc).split()))
 
 
 def _parse_cli(argv: list[str]) -> None:

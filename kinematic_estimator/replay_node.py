@@ -24,7 +24,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import functools
-import re
 import sys
 import threading
 import time
@@ -36,7 +35,6 @@ import rclpy
 import rclpy.duration
 import rclpy.exceptions
 import rclpy.utilities
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.event_handler import PublisherEventCallbacks, QoSPublisherMatchedInfo, UnsupportedEventTypeError
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
@@ -47,6 +45,7 @@ from rosgraph_msgs.msg import Clock
 from std_srvs.srv import Trigger
 
 from kinematic_estimator.conversions import ns_to_stamp
+from kinematic_estimator.ros_parameters import descriptor, rcl_error_text
 from msg_tools.bag import BagReader, RawMessage
 from msg_tools.errors import BagError, BagWarning, UnknownMessageTypeError
 from msg_tools.typesupport import get_message_class
@@ -94,7 +93,9 @@ class ReplayNode(Node):
     def __init__(self, **node_kwargs: Any) -> None:
         super().__init__(NODE_NAME, **node_kwargs)
         for name, spec in PARAMETERS.items():
-            self.declare_parameter(name, spec.default, _descriptor(spec))
+            self.declare_parameter(
+                name, spec.default, descriptor(spec.description, spec.default, spec.low, spec.high, read_only=True)
+            )
         self._p = {name: self.get_parameter(name).value for name in PARAMETERS}
         if self._p["qos_reliability"] not in ("reliable", "best_effort"):
             raise ValueError(f"qos_reliability must be reliable or best_effort, got {self._p['qos_reliability']!r}")
@@ -321,20 +322,6 @@ class _Playhead:
         self.wall_start += seconds
 
 
-def _descriptor(spec: ReplayParameter) -> ParameterDescriptor:
-    descriptor = ParameterDescriptor(description=spec.description, read_only=True)
-    if isinstance(spec.default, float) and spec.low is not None:
-        descriptor.floating_point_range = [FloatingPointRange(from_value=spec.low, to_value=spec.high)]
-    elif isinstance(spec.default, int) and not isinstance(spec.default, bool) and spec.low is not None:
-        descriptor.integer_range = [IntegerRange(from_value=int(spec.low), to_value=int(spec.high), step=1)]
-    return descriptor
-
-
-def _rcl_error_text(exc: Exception) -> str:
-    """An rcl error on one line, without the C source locations rcl appends (", at file.c:123")."""
-    return re.sub(r", at \S+:\d+", "", " ".join(str(exc).split()))
-
-
 def _parse_cli(argv: list[str]) -> None:
     parser = argparse.ArgumentParser(
         prog=NODE_NAME,
@@ -358,7 +345,7 @@ def main(args: list[str] | None = None) -> int:
         _parse_cli(rclpy.utilities.remove_ros_args(argv)[1:])
         rclpy.init(args=argv)
     except _rclpy.RCLError as exc:  # e.g. a parameter file rcl's YAML parser refuses
-        print(f"{NODE_NAME}: {_rcl_error_text(exc)}", file=sys.stderr)
+        print(f"{NODE_NAME}: {rcl_error_text(exc)}", file=sys.stderr)
         return 2
     node, executor, spinner, status = None, None, None, 0
     try:
