@@ -1,0 +1,1 @@
+"""Benchmarks that print numbers, never assert them: ``python -m bench [--quick]`` (see ``__main__``)."""
