@@ -127,12 +127,20 @@ class Probe:
         ok = self.spin_until(lambda: self.node.count_publishers(topic) > 0, timeout_s)
         assert ok, f"nobody publishes {topic} (did the node start?)"
 
-    def call(self, srv_type: type, name: str, request: Any, timeout_s: float = 10.0) -> Any:
+    def call(self, srv_type: type, name: str, request: Any, timeout_s: float = 20.0) -> Any:
+        """Call a service, resending every 2 s until answered (for idempotent requests only).
+
+        Resending matters after a server was killed: its endpoint lingers in discovery, so
+        ``wait_for_service`` can succeed before the request can reach the server that replaced it.
+        """
         client = self.node.create_client(srv_type, name)
         assert client.wait_for_service(timeout_sec=timeout_s), f"service {name} not available"
-        future = client.call_async(request)
-        assert self.spin_until(future.done, timeout_s), f"service {name} did not answer"
-        return future.result()
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            future = client.call_async(request)
+            if self.spin_until(future.done, min(2.0, max(0.0, deadline - time.monotonic()))):
+                return future.result()
+        raise AssertionError(f"service {name} did not answer")
 
     def close(self) -> None:
         self.executor.remove_node(self.node)
