@@ -326,8 +326,11 @@ def _encoder_speed(estimates: list, config: object) -> list[tuple[str, float]]:
 # -- profile --------------------------------------------------------------------------------
 
 _STAGES = (  # (stage, path fragments); the first match wins
-    ("write bag (mcap writer, BagWriter)", ("mcap/writer", "mcap/_chunk_builder", "mcap/records", "mcap/data_stream")),
-    ("read bag (mcap records, BagReader)", ("msg_tools/bag.py", "mcap/")),
+    (
+        "write bag (mcap writer, BagWriter)",
+        ("msg_tools/bag/writer.py", "mcap/writer", "mcap/_chunk_builder", "mcap/records", "mcap/data_stream"),
+    ),
+    ("read bag (mcap records, BagReader)", ("msg_tools/bag/", "mcap/")),
     ("serialise output (typesupport.serialize)", ("msg_tools/typesupport.py", "rosidl_parser")),
     ("conversions (input decode, marker messages)", ("conversions.py",)),
     ("filters (differentiation)", ("core/differentiation.py",)),
@@ -336,7 +339,6 @@ _STAGES = (  # (stage, path fragments); the first match wins
     ("pipeline (sample assembly, batching, counters)", ("core/pipeline.py",)),
     ("estimate.py (decode loop, batching, encoding)", ("msg_tools/estimate.py",)),
 )
-_WRITER_FUNCTIONS = frozenset({"write", "write_raw", "_flush_chunks", "add_topic", "metadata"})
 
 
 def _stage(func: tuple[str, int, str]) -> str | None:
@@ -350,8 +352,6 @@ def _stage(func: tuple[str, int, str]) -> str | None:
         if "compress" in name:
             return _STAGES[1][0] if "decompress" in name else _STAGES[0][0]
         return None
-    if filename.endswith("msg_tools/bag.py") and name in _WRITER_FUNCTIONS:
-        return _STAGES[0][0]
     if "_msgs/msg/" in filename or "builtin_interfaces" in filename:
         return None  # message classes: made by deserialisation (input) or by conversions (markers)
     for stage, fragments in _STAGES:

@@ -212,21 +212,9 @@ def _known_errors() -> tuple[type[BaseException], ...]:
     return (BagError, ParameterFileError, FileNotFoundError, FileExistsError, ValueError)
 
 
-def one_line(exc: BaseException) -> str:
-    """The error's text on one line (a YAML error's own text quotes the document over several)."""
-    import yaml
-
-    from msg_tools.bag import yaml_error_text
-
-    text, cause = str(exc), exc.__cause__
-    if isinstance(cause, yaml.YAMLError) and text.endswith(str(cause)):
-        text = text[: len(text) - len(str(cause))] + yaml_error_text(cause)
-    return " ".join(line.strip() for line in text.splitlines() if line.strip())
-
-
 def _show_bag_warnings(command: str) -> Callable[..., None]:
     """A ``warnings.showwarning`` that prints a BagWarning as one line (no source line quoted)."""
-    from msg_tools.errors import BagWarning
+    from msg_tools.errors import BagWarning, one_line
 
     previous = warnings.showwarning
 
@@ -250,6 +238,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         except KeyboardInterrupt:
             return 130
         except _known_errors() as exc:
+            from msg_tools.errors import one_line
+
             print(f"msg_tools {args.command}: error: {one_line(exc)}", file=sys.stderr)
             return 1
 

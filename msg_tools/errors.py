@@ -15,11 +15,16 @@ Hierarchy::
     └── FieldPathError            a field path (``a.b.c``) does not name a field of a message
 
     BagWarning (UserWarning)      something is off but every message is still readable
+
+Errors must print as one line (the command-line tools print ``msg_tools CMD: error: <text>``):
+:func:`yaml_error_text` gives a PyYAML error that way, and :func:`one_line` any error.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
+
+import yaml
 
 __all__ = [
     "BagCorruptError",
@@ -31,6 +36,8 @@ __all__ = [
     "FieldPathError",
     "MessageDecodeError",
     "UnknownMessageTypeError",
+    "one_line",
+    "yaml_error_text",
 ]
 
 
@@ -84,3 +91,24 @@ class FieldPathError(BagError, ValueError):
 
 class BagWarning(UserWarning):
     """A non-fatal problem: metadata disagrees with the data, or an index had to be rebuilt."""
+
+
+def yaml_error_text(exc: yaml.YAMLError) -> str:
+    """A PyYAML error on one line: what is wrong and where (PyYAML's own text spans several lines,
+    quoting the document; errors must print as one line)."""
+    if not isinstance(exc, yaml.MarkedYAMLError):
+        return " ".join(str(exc).split())
+    parts = []
+    for text, mark in ((exc.context, exc.context_mark), (exc.problem, exc.problem_mark)):
+        if text:
+            where = f" (line {mark.line + 1}, column {mark.column + 1})" if mark is not None else ""
+            parts.append(f"{text}{where}")
+    return "; ".join(parts) or type(exc).__name__
+
+
+def one_line(exc: BaseException) -> str:
+    """The error's text on one line (a YAML error's own text quotes the document over several)."""
+    text, cause = str(exc), exc.__cause__
+    if isinstance(cause, yaml.YAMLError) and text.endswith(str(cause)):
+        text = text[: len(text) - len(str(cause))] + yaml_error_text(cause)
+    return " ".join(line.strip() for line in text.splitlines() if line.strip())

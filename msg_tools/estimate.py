@@ -207,8 +207,8 @@ class _RepeatedLayoutSerializer:
     """
 
     def __init__(self, verify_every: int = 64) -> None:
-        self._layouts: dict[int, tuple[int, tuple[tuple[int, int], ...]]] = {}
-        self._walk = getattr(typesupport, "_layout", None)  # the walk serialize uses; private to typesupport
+        self._layouts: dict[int, typesupport.CdrLayout] = {}
+        self._walk: Callable[[object], typesupport.CdrLayout] | None = typesupport.cdr_layout
         self._verify_every = verify_every
         self._count = 0
 
@@ -220,27 +220,19 @@ class _RepeatedLayoutSerializer:
         layout = self._layouts.get(len(data))
         self._count += 1
         if layout is not None and self._count % self._verify_every:
-            return _cut(data, layout)
+            return typesupport.apply_layout(data, layout)
         exact = serialize(msg)
         try:
             walked = self._walk(msg)
         except TypeError:
             walked = None
-        layout = None if walked is None else (4 + walked.offset, tuple(walked.gaps))
-        if layout is None or _cut(data, layout) != exact:
+        layout = walked
+        if layout is None or typesupport.apply_layout(data, layout) != exact:
             self._walk = None
             warnings.warn("estimate: marker serialisation shortcut disagrees; using serialize()", RuntimeWarning, 2)
         else:
             self._layouts[len(data)] = layout
         return exact
-
-
-def _cut(data: bytes, layout: tuple[int, tuple[tuple[int, int], ...]]) -> bytes:
-    size, gaps = layout
-    out = bytearray(data[:size])
-    for begin, end in gaps:
-        out[4 + begin : 4 + end] = bytes(end - begin)
-    return bytes(out)
 
 
 class OutputEncoder:

@@ -8,7 +8,9 @@
   type in sorted order, each type once -- ``"\\n"``, a line of 80 ``=``, ``MSG: pkg/Type`` and that
   type's ``.msg`` file verbatim.
 * :func:`type_name_of` gives ``pkg/msg/Type`` for a message object or class.
-* :func:`serialize` is :func:`rclpy.serialization.serialize_message` cut to the exact CDR length.
+* :func:`serialize` is :func:`rclpy.serialization.serialize_message` cut to the exact CDR length
+  (:func:`cdr_layout` walks the message for that length and the padding, :func:`apply_layout`
+  cuts and zeroes; a caller that serialises many messages of one layout can walk once).
   rmw_fastrtps (Jazzy) sizes its buffer with Fast CDR's size calculator, which reserves alignment
   padding for empty sequences of 8-byte elements that the serializer never writes; the surplus
   bytes are uninitialised memory and make strict readers (rosbags: "CDR message size mismatch")
@@ -23,16 +25,17 @@ from __future__ import annotations
 
 import functools
 import importlib
-import importlib.util
-import os
 import re
-import sys
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
+from msg_tools.ament import share_directories
 from msg_tools.errors import UnknownMessageTypeError
 
 __all__ = [
+    "CdrLayout",
+    "apply_layout",
+    "cdr_layout",
     "cdr_size",
     "find_definition_file",
     "get_message_class",
@@ -114,24 +117,6 @@ def type_name_of(msg_or_class: object) -> str:
     return f"{parts[0]}/{parts[1]}/{cls.__name__}"
 
 
-def _share_roots(package: str) -> list[Path]:
-    """Candidate ``share/<package>`` directories, most specific first."""
-    roots: list[Path] = []
-    try:
-        from ament_index_python.packages import get_package_share_directory
-
-        roots.append(Path(get_package_share_directory(package)))
-    except Exception:
-        pass
-    prefixes = [p for p in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep) if p]
-    prefixes += [sys.prefix, sys.base_prefix]
-    spec = importlib.util.find_spec(package) if package.isidentifier() else None
-    for location in (spec.submodule_search_locations or []) if spec else []:
-        prefixes += [str(p) for p in Path(location).resolve().parents][:6]
-    roots += [Path(prefix) / "share" / package for prefix in prefixes]
-    return list(dict.fromkeys(roots))
-
-
 @functools.lru_cache(maxsize=1024)
 def find_definition_file(type_name: str) -> Path:
     """Return the path of the ``.msg`` file that defines ``type_name``.
@@ -143,7 +128,7 @@ def find_definition_file(type_name: str) -> Path:
         UnknownMessageTypeError: no such file was found.
     """
     package, namespace, name = _split(type_name)
-    roots = _share_roots(package)
+    roots = share_directories(package)
     for root in roots:
         candidate = root / namespace / f"{name}.msg"
         if candidate.is_file():
@@ -268,13 +253,37 @@ class _Layout:
             self.value(getattr(msg, name), slot)
 
 
-def _layout(msg: object) -> _Layout:
+class CdrLayout(NamedTuple):
+    """Where a message's CDR bytes end and where their alignment padding is.
+
+    ``size``: bytes including the 4-byte encapsulation header; ``gaps``: (begin, end) of each
+    padding run, as offsets after that header (CDR aligns relative to it).
+    """
+
+    size: int
+    gaps: tuple[tuple[int, int], ...]
+
+
+def cdr_layout(msg: object) -> CdrLayout:
+    """The exact XCDR1 layout of ``msg`` from its values (fields walked in Python).
+
+    Raises:
+        TypeError: ``msg`` has a field type whose size is not computed here (``wstring``).
+    """
     layout = _Layout()
     try:
         layout.message(msg)
     except _UnsupportedTypeError as exc:
         raise TypeError(f"cannot compute the CDR size of a {type_name_of(msg)} field of type {exc}") from None
-    return layout
+    return CdrLayout(4 + layout.offset, tuple(layout.gaps))
+
+
+def apply_layout(data: bytes, layout: CdrLayout) -> bytes:
+    """rclpy's serialised ``data`` cut to ``layout.size``, its padding zeroed (deterministic bytes)."""
+    out = bytearray(data[: layout.size])
+    for begin, end in layout.gaps:
+        out[4 + begin : 4 + end] = bytes(end - begin)
+    return bytes(out)
 
 
 def cdr_size(msg: object) -> int:
@@ -283,7 +292,7 @@ def cdr_size(msg: object) -> int:
     Raises:
         TypeError: ``msg`` has a field type whose size is not computed here (``wstring``).
     """
-    return 4 + _layout(msg).offset
+    return cdr_layout(msg).size
 
 
 def serialize(msg: object) -> bytes:
@@ -299,12 +308,9 @@ def serialize(msg: object) -> bytes:
     if data[:2] != b"\x00\x01":
         return data
     try:
-        layout = _layout(msg)
+        layout = cdr_layout(msg)
     except TypeError:
         return data
-    if 4 + layout.offset > len(data):
+    if layout.size > len(data):
         return data
-    out = bytearray(data[: 4 + layout.offset])
-    for begin, end in layout.gaps:
-        out[4 + begin : 4 + end] = bytes(end - begin)
-    return bytes(out)
+    return apply_layout(data, layout)

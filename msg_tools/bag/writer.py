@@ -1,0 +1,250 @@
+"""Write a rosbag2 bag: one chunked, indexed ``<name>_0.mcap`` (through :mod:`mcap`'s Writer) and
+``metadata.yaml`` version 9 (Jazzy).
+
+Chunks are zstd-compressed when mcap can write zstd (the ``zstandard`` module is installed), else
+lz4, else uncompressed: asked through mcap's public API (its Writer refuses a compression it cannot
+write with :class:`mcap.exceptions.UnsupportedCompressionError`). Every finished chunk is flushed to
+the operating system at once, so a process that dies mid-write loses at most the chunk in
+progress, and the reader's scan recovers the rest. ``metadata.yaml`` is also written when the
+``with`` body raises.
+"""
+
+from __future__ import annotations
+
+import functools
+import io
+import os
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+from types import TracebackType
+from typing import Any, Self
+
+import yaml
+from mcap.exceptions import UnsupportedCompressionError
+from mcap.writer import CompressionType, Writer
+
+from msg_tools.bag.metadata import TopicInfo, metadata_document, qos_list
+from msg_tools.errors import BagError, BagExistsError
+from msg_tools.typesupport import message_definition, normalize_type_name, serialize, type_name_of
+
+__all__ = ["BagWriter"]
+
+_U64_MAX = 2**64 - 1
+_COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
+
+
+@functools.cache
+def best_compression() -> CompressionType:
+    """The best chunk compression mcap can write here: zstd, else lz4, else none."""
+    for kind in (CompressionType.ZSTD, CompressionType.LZ4):
+        try:
+            Writer(io.BytesIO(), compression=kind)
+        except UnsupportedCompressionError:
+            continue
+        return kind
+    return CompressionType.NONE
+
+
+@dataclass
+class _WriterTopic:
+    channel_id: int
+    type: str
+    qos: str
+    count: int = 0
+
+
+def _check_time(name: str, value: Any) -> int:
+    if not isinstance(value, int) or isinstance(value, bool) or not 0 <= value <= _U64_MAX:
+        raise ValueError(f"{name} must be an integer number of nanoseconds in [0, 2**64), got {value!r}")
+    return value
+
+
+class BagWriter:
+    """Write a rosbag2 bag directory ``path/`` holding ``path/<name>_0.mcap`` and ``metadata.yaml``.
+
+    Args:
+        path: the bag directory to create.
+        storage: only ``"mcap"``.
+        overwrite: replace an existing bag directory (one holding only ``.mcap`` files and
+            ``metadata.yaml``); anything else at ``path`` is never deleted.
+        chunk_size: uncompressed bytes per chunk; at most this much is lost if the process dies.
+        compression: ``"zstd"``, ``"lz4"``, ``"none"``, or ``None`` for the best available.
+        ros_distro: written to metadata; default ``$ROS_DISTRO`` or ``"jazzy"``.
+
+    Raises:
+        BagExistsError: ``path`` exists and may not or cannot be replaced.
+    """
+
+    def __init__(
+        self,
+        path: str | os.PathLike[str],
+        storage: str = "mcap",
+        overwrite: bool = False,
+        *,
+        chunk_size: int = 1024 * 1024,
+        compression: str | None = None,
+        ros_distro: str | None = None,
+    ) -> None:
+        if storage != "mcap":
+            raise BagError(f"storage {storage!r} is not supported (only 'mcap')")
+        if compression is not None and compression not in _COMPRESSION:
+            raise BagError(f"compression {compression!r} is not one of {sorted(_COMPRESSION)}")
+        self.path = Path(path)
+        self._prepare_directory(overwrite)
+        self.file_name = f"{self.path.name}_0.mcap"
+        self._ros_distro = ros_distro or os.environ.get("ROS_DISTRO") or "jazzy"
+        self._topics: dict[str, _WriterTopic] = {}
+        self._schemas: dict[str, int] = {}
+        self._start: int | None = None
+        self._end: int | None = None
+        self._closed = False
+        self._file = open(self.path / self.file_name, "wb")  # noqa: SIM115 - closed by close()
+        self._mcap = Writer(
+            self._file,
+            chunk_size=chunk_size,
+            compression=best_compression() if compression is None else _COMPRESSION[compression],
+            enable_crcs=True,
+        )
+        self._mcap.start(profile="ros2", library="msg_tools (mcap python)")
+        self._flushed = self._file.tell()
+
+    def _prepare_directory(self, overwrite: bool) -> None:
+        path = self.path
+        if path.exists() or path.is_symlink():
+            if not overwrite:
+                raise BagExistsError(f"{path}: already exists (pass overwrite=True to replace a bag)")
+            entries = list(path.iterdir()) if path.is_dir() and not path.is_symlink() else None
+            if entries is None or any(
+                not e.is_file() or not (e.suffix == ".mcap" or e.name == "metadata.yaml") for e in entries
+            ):
+                raise BagExistsError(f"{path}: exists and is not a bag directory; refusing to delete it")
+            shutil.rmtree(path)
+        path.mkdir(parents=True)
+
+    # -- context manager -------------------------------------------------------------------
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        self.close()
+
+    # -- writing ---------------------------------------------------------------------------
+
+    def _check_open(self) -> None:
+        if self._closed:
+            raise BagError(f"{self.path}: writer is closed")
+
+    def add_topic(
+        self, name: str, type_name: str, offered_qos_profiles: str = "", *, definition: str | None = None
+    ) -> None:
+        """Declare topic ``name`` of ``type_name`` (``pkg/msg/Type`` or ``pkg/Type``).
+
+        The schema is the complete ``ros2msg`` definition (:func:`message_definition`), or
+        ``definition`` when given (for types not installed here). Adding a topic again with the
+        same type does nothing.
+
+        Raises:
+            BagError: the topic exists with another type, or the QoS text is not a YAML list.
+            UnknownMessageTypeError: no definition can be found for the type.
+        """
+        self._check_open()
+        type_ = normalize_type_name(type_name)
+        if name in self._topics:
+            if self._topics[name].type != type_:
+                raise BagError(f"topic {name!r} already added with type {self._topics[name].type}")
+            return
+        qos_list(offered_qos_profiles, name)
+        schema_id = self._schemas.get(type_)
+        if schema_id is None:
+            text = message_definition(type_) if definition is None else definition
+            schema_id = self._mcap.register_schema(name=type_, encoding="ros2msg", data=text.encode())
+            self._schemas[type_] = schema_id
+        metadata = {"offered_qos_profiles": offered_qos_profiles, "topic_type_hash": ""}
+        channel_id = self._mcap.register_channel(
+            topic=name, message_encoding="cdr", schema_id=schema_id, metadata=metadata
+        )
+        self._topics[name] = _WriterTopic(channel_id, type_, offered_qos_profiles)
+        self._flush_chunks()
+
+    def write(self, topic: str, data: Any, log_time_ns: int, publish_time_ns: int | None = None) -> None:
+        """Write ``data`` (serialised ``bytes`` or an rclpy message) on ``topic``.
+
+        A message is serialised with :func:`msg_tools.typesupport.serialize` (rclpy, cut to its
+        exact CDR length). A message object on a topic not yet added adds it with its type.
+
+        Raises:
+            BagError: unknown topic for raw bytes, or a message of the wrong type.
+            ValueError: a time outside ``[0, 2**64)``.
+        """
+        if isinstance(data, (bytes, bytearray, memoryview)):
+            self.write_raw(topic, bytes(data), log_time_ns, publish_time_ns)
+            return
+        self._check_open()
+        type_ = type_name_of(data)
+        if topic not in self._topics:
+            self.add_topic(topic, type_)
+        elif self._topics[topic].type != type_:
+            raise BagError(f"topic {topic!r} has type {self._topics[topic].type}, got a {type_}")
+        self.write_raw(topic, serialize(data), log_time_ns, publish_time_ns)
+
+    def write_raw(self, topic: str, data: bytes, log_time_ns: int, publish_time_ns: int | None = None) -> None:
+        """Write already serialised CDR ``data`` on an added ``topic``."""
+        self._check_open()
+        entry = self._topics.get(topic)
+        if entry is None:
+            raise BagError(f"topic {topic!r} was not added; call add_topic() first")
+        log_time = _check_time("log_time_ns", log_time_ns)
+        publish_time = log_time if publish_time_ns is None else _check_time("publish_time_ns", publish_time_ns)
+        self._mcap.add_message(
+            channel_id=entry.channel_id,
+            log_time=log_time,
+            data=bytes(data),
+            publish_time=publish_time,
+            sequence=entry.count & 0xFFFFFFFF,
+        )
+        entry.count += 1
+        self._start = log_time if self._start is None else min(self._start, log_time)
+        self._end = log_time if self._end is None else max(self._end, log_time)
+        self._flush_chunks()
+
+    def _flush_chunks(self) -> None:
+        """Hand every finished chunk to the OS at once (crash recovery)."""
+        position = self._file.tell()
+        if position != self._flushed:
+            self._file.flush()
+            self._flushed = position
+
+    # -- closing ---------------------------------------------------------------------------
+
+    def metadata(self) -> dict[str, Any]:
+        """The ``metadata.yaml`` content for what has been written so far (version 9)."""
+        topics = [TopicInfo(name, t.type, "cdr", t.count, t.qos) for name, t in self._topics.items()]
+        start = self._start or 0
+        return metadata_document(self.file_name, topics, start, self._end or 0, self._ros_distro)
+
+    def close(self) -> None:
+        """Finish the MCAP file (summary, index) and write ``metadata.yaml`` (idempotent)."""
+        if self._closed:
+            return
+        self._closed = True
+        metadata = self.metadata()
+        try:
+            inner = yaml.safe_dump(metadata["rosbag2_bagfile_information"], sort_keys=False)
+            self._mcap.add_metadata("rosbag2", {"serialized_metadata": inner})
+            self._mcap.finish()
+        finally:
+            self._file.close()
+            _write_text_atomic(self.path / "metadata.yaml", yaml.safe_dump(metadata, sort_keys=False))
+
+
+def _write_text_atomic(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "w", encoding="utf-8") as fh:
+        fh.write(text)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
