@@ -333,7 +333,7 @@ _STAGES = (  # (stage, path fragments); the first match wins
     ("read bag (mcap records, BagReader)", ("msg_tools/bag/", "mcap/")),
     ("serialise output (typesupport.serialize)", ("msg_tools/typesupport.py", "rosidl_parser")),
     ("conversions (input decode, marker messages)", ("conversions.py",)),
-    ("filters (differentiation)", ("core/differentiation.py",)),
+    ("filters (differentiation)", ("core/differentiation/",)),
     ("pairing", ("core/pairing.py",)),
     ("kinematics", ("core/kinematics.py",)),
     ("pipeline (sample assembly, batching, counters)", ("core/pipeline.py",)),

@@ -12,7 +12,6 @@ import sympy
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from kinematic_estimator.core import differentiation
 from kinematic_estimator.core.differentiation import (
     MODELS,
     AngleFilter,
@@ -24,6 +23,7 @@ from kinematic_estimator.core.differentiation import (
     process_noise,
     process_noise_density,
     smooth_rts,
+    smoother,
     transition_matrix,
     unwrap_angle,
     wrap_angle,
@@ -230,7 +230,7 @@ def test_rts_is_independent_of_the_chunking_of_long_records(monkeypatch: pytest.
     angles = truth[:, 0] + rng.normal(0, 1e-3, stamps.size)
     rates = truth[:, 1] + rng.normal(0, 1e-2, stamps.size)
     whole = [smooth_rts(stamps, angles, FilterConfig(), r) for r in (None, rates)]
-    monkeypatch.setattr(differentiation, "_CHUNK", chunk)
+    monkeypatch.setattr(smoother, "CHUNK_SAMPLES", chunk)
     for r, expected in zip((None, rates), whole, strict=True):
         np.testing.assert_allclose(smooth_rts(stamps, angles, FilterConfig(), r), expected, rtol=1e-9, atol=1e-10)
     np.testing.assert_allclose(whole[0], ref_kalman_rts(stamps, angles, FilterConfig())[1][:, :3], rtol=1e-7, atol=1e-8)

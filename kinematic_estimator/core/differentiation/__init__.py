@@ -1,0 +1,63 @@
+"""Angle, rate and acceleration of noisy, stamped, possibly irregular angle samples.
+
+A contact angle theta(t) (rad) arrives as samples stamped in integer nanoseconds, with white
+measurement noise (about 1e-3 rad std) at 100 Hz - 1 kHz, possibly jittered or with gaps. This
+package estimates ``[angle, rate, accel]`` per channel with a Kalman filter on an integrator chain
+(constant acceleration or constant jerk), exactly discretised for each sample's interval; online
+(causal, optionally fixed-lag smoothed) or offline (Rauch-Tung-Striebel over a whole record).
+
+How the filter is set from a sensor's noise and the motion's bandwidth, how it behaves at gaps,
+start-up, wrap-around and outliers, and what it costs: ``docs/filter_tuning.md``.
+
+Modules, split as filterpy keeps discretisation apart from the filters (each imports only those
+above it):
+
+* :mod:`.angles` -- wrapping, unwrapping, validation of angle series;
+* :mod:`.model` -- the models and their discretisation: F, Q, and q from a bandwidth;
+* :mod:`.config` -- :class:`FilterConfig`, the settings of every filter here;
+* :mod:`.kernels` -- the plain-float Kalman kernels (n = 3, 4) and the fixed-lag adjoint pass;
+* :mod:`.noise` -- :func:`estimate_noise_std`, the noise of a recorded series;
+* :mod:`.online` -- :class:`AngleFilter`: the online filter with fixed lag;
+* :mod:`.smoother` -- :func:`smooth_rts`: the offline RTS smoother;
+* :mod:`.finite_difference` -- :func:`finite_difference`, the naive baseline.
+
+New filters (e.g. self-tuning ones) go in modules of their own beside :mod:`.online`, built on
+:mod:`.model` and :mod:`.kernels`, and are exported here.
+"""
+
+from kinematic_estimator.core.differentiation.angles import unwrap_angle, wrap_angle
+from kinematic_estimator.core.differentiation.config import FilterConfig
+from kinematic_estimator.core.differentiation.finite_difference import finite_difference
+from kinematic_estimator.core.differentiation.model import (
+    MODELS,
+    model_order,
+    process_noise,
+    process_noise_density,
+    transition_matrix,
+)
+from kinematic_estimator.core.differentiation.noise import estimate_noise_std
+from kinematic_estimator.core.differentiation.online import (
+    OUTLIER_FLOOR_RAD,
+    OUTLIER_RESTART,
+    AngleFilter,
+    UpdateStatus,
+)
+from kinematic_estimator.core.differentiation.smoother import smooth_rts
+
+__all__ = [
+    "MODELS",
+    "OUTLIER_FLOOR_RAD",
+    "OUTLIER_RESTART",
+    "AngleFilter",
+    "FilterConfig",
+    "UpdateStatus",
+    "estimate_noise_std",
+    "finite_difference",
+    "model_order",
+    "process_noise",
+    "process_noise_density",
+    "smooth_rts",
+    "transition_matrix",
+    "unwrap_angle",
+    "wrap_angle",
+]

@@ -1,0 +1,65 @@
+"""The settings of the differentiation filters (:class:`FilterConfig`), validated on construction."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from kinematic_estimator.core.differentiation.model import ORDERS, model_order
+
+__all__ = [
+    "FilterConfig",
+]
+
+
+def _check_number(name: str, value: object, low: float, high: float, low_open: bool = True) -> None:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ValueError(f"{name} must be a number, got {value!r}")
+    too_low = value <= low if low_open else value < low
+    if not math.isfinite(value) or too_low or value > high:
+        bracket = "(" if low_open else "["
+        raise ValueError(f"{name} must be finite and in {bracket}{low}, {high}], got {value!r}")
+
+
+@dataclass(frozen=True)
+class FilterConfig:
+    """Settings of :class:`AngleFilter` and :func:`smooth_rts` (how to tune them: ``docs/filter_tuning.md``).
+
+    Attributes:
+        model: integrator-chain model, one of :data:`MODELS`.
+        noise_rad: measurement noise std of the angle sensor (rad), in (0, 1].
+        bandwidth_hz: motion bandwidth (Hz), in (0, 1e4]: sets the process noise.
+        rate_noise_rad_s: std of an optional measured rate (rad/s), in (0, 1e3].
+        gap_s: a time gap larger than this (s) re-initialises the filter, in (0, 3600].
+        fixed_lag_s: fixed-lag smoothing delay (s), in [0, 10]; 0 = plain causal filter.
+        estimate_noise: estimate ``noise_rad`` from the data (online: sliding window of 200 samples).
+        outlier_gate_sigma: an angle whose innovation exceeds this many predicted standard deviations
+            is rejected as an outlier (state unchanged); :data:`.online.OUTLIER_RESTART` of them in a row are
+            a real jump and restart the filter from the measurement. 0 disables the gate.
+    """
+
+    model: str = "constant_jerk"
+    noise_rad: float = 1e-3
+    bandwidth_hz: float = 6.0
+    rate_noise_rad_s: float = 1e-2
+    gap_s: float = 0.1
+    fixed_lag_s: float = 0.0
+    estimate_noise: bool = False
+    outlier_gate_sigma: float = 10.0
+
+    def __post_init__(self) -> None:
+        """Validate every field; raise ValueError naming the field and its allowed range."""
+        model_order(self.model)
+        _check_number("noise_rad", self.noise_rad, 0.0, 1.0)
+        _check_number("bandwidth_hz", self.bandwidth_hz, 0.0, 1e4)
+        _check_number("rate_noise_rad_s", self.rate_noise_rad_s, 0.0, 1e3)
+        _check_number("gap_s", self.gap_s, 0.0, 3600.0)
+        _check_number("fixed_lag_s", self.fixed_lag_s, 0.0, 10.0, low_open=False)
+        _check_number("outlier_gate_sigma", self.outlier_gate_sigma, 0.0, 1e6, low_open=False)
+        if not isinstance(self.estimate_noise, bool):
+            raise ValueError(f"estimate_noise must be True or False, got {self.estimate_noise!r}")
+
+    @property
+    def order(self) -> int:
+        """State dimension n of the model (3 or 4)."""
+        return ORDERS[self.model]

@@ -1,0 +1,127 @@
+"""The integrator-chain models and their exact discretisation (the part filterpy keeps apart, as
+``filterpy.common.discretization``, from the filters that use it).
+
+A contact angle is modelled as an n-integrator chain driven by white noise of spectral density q on
+its highest derivative:
+
+* ``"constant_acceleration"`` (order n = 3): state ``[theta, rate, accel]``, white noise on accel';
+* ``"constant_jerk"`` (order n = 4, the default): state ``[theta, rate, accel, jerk]``, white
+  noise on jerk'.
+
+Discretisation is exact for each sample's actual interval dt: ``F = exp(A dt)`` (``F_ij =
+dt^(j-i) / (j-i)!``) and ``Q_ij = q dt^(2n-1-i-j) / ((n-1-i)! (n-1-j)! (2n-1-i-j))``. q follows
+from a bandwidth (:func:`process_noise_density`; how to choose it: ``docs/filter_tuning.md``).
+
+Symmetric matrices are kept as packed upper triangles (row-major): :data:`PAIRS` lists the (i, j)
+of each packed entry, :data:`FULL` the packed position of every (i, j), :func:`unpack` expands.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = [
+    "DIAG",
+    "FULL",
+    "MODELS",
+    "ORDERS",
+    "PAIRS",
+    "Q_COEF",
+    "Q_POWER",
+    "discretise",
+    "model_order",
+    "process_noise",
+    "process_noise_density",
+    "taylor_coefficients",
+    "transition_matrix",
+    "unpack",
+]
+
+MODELS = ("constant_acceleration", "constant_jerk")
+
+ORDERS = {"constant_acceleration": 3, "constant_jerk": 4}
+
+
+def model_order(model: str) -> int:
+    """State dimension n of an integrator-chain model: 3 (constant acceleration) or 4 (constant jerk)."""
+    try:
+        return ORDERS[model]
+    except KeyError:
+        raise ValueError(f"model must be one of {MODELS}, got {model!r}") from None
+
+
+def process_noise_density(noise_rad: float, dt_s: float, bandwidth_hz: float, order: int) -> float:
+    """Spectral density q (rad^2 s^(1-2n)) of the white noise on the highest derivative.
+
+    ``q = noise_rad^2 dt (2 pi f)^(2n)`` with ``f = min(bandwidth_hz, 1 / (2 dt))``: the
+    steady-state filter is then a Butterworth-like low pass with cutoff f for samples every
+    ``dt_s`` seconds. A cutoff above the Nyquist frequency means nothing (and makes P hopelessly
+    ill-conditioned), hence the cap.
+    """
+    cutoff_hz = min(bandwidth_hz, 0.5 / dt_s)
+    return noise_rad**2 * dt_s * (math.tau * cutoff_hz) ** (2 * order)
+
+
+def taylor_coefficients(dt_s: float, order: int) -> tuple[float, ...]:
+    """``(dt, dt^2/2, ..., dt^(n-1)/(n-1)!)``: the off-diagonals of F = exp(A dt)."""
+    return tuple(dt_s**k / math.factorial(k) for k in range(1, order))
+
+
+def _pairs(order: int) -> tuple[tuple[int, int], ...]:
+    """Index pairs (i, j), i <= j, of the packed upper triangle (row-major)."""
+    return tuple((i, j) for i in range(order) for j in range(i, order))
+
+
+def _q_coefficients(order: int) -> tuple[float, ...]:
+    """Packed ``1 / ((n-1-i)! (n-1-j)! (2n-1-i-j))``, the dt-free factors of Q."""
+    m = order - 1
+    return tuple(1.0 / (math.factorial(m - i) * math.factorial(m - j) * (2 * m + 1 - i - j)) for i, j in _pairs(order))
+
+
+PAIRS = {n: _pairs(n) for n in ORDERS.values()}
+
+Q_COEF = {n: _q_coefficients(n) for n in ORDERS.values()}
+
+Q_POWER = {n: tuple(2 * n - 1 - i - j for i, j in PAIRS[n]) for n in ORDERS.values()}
+
+DIAG = {n: tuple(PAIRS[n].index((i, i)) for i in range(n)) for n in ORDERS.values()}
+
+# FULL[n][i][j]: position of P_ij in the packed triangle
+FULL = {
+    n: tuple(tuple(PAIRS[n].index((min(i, j), max(i, j))) for j in range(n)) for i in range(n)) for n in ORDERS.values()
+}
+
+_INV_FACTORIAL = tuple(1.0 / math.factorial(k) for k in range(8))
+
+
+def discretise(dt_s: float, order: int, q_coef: tuple[float, ...]) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """(Taylor coefficients of F, packed Q) for an interval dt_s (s); ``q_coef = q * Q_COEF[order]``."""
+    powers = [1.0]
+    for _ in range(2 * order - 1):
+        powers.append(powers[-1] * dt_s)
+    taylor = tuple([powers[k] * _INV_FACTORIAL[k] for k in range(1, order)])
+    return taylor, tuple([c * powers[k] for c, k in zip(q_coef, Q_POWER[order], strict=True)])
+
+
+def _q_packed(dt_s: float, order: int, q: float) -> tuple[float, ...]:
+    """Packed upper triangle of Q for an interval dt_s (s) and density q."""
+    return discretise(dt_s, order, tuple(q * c for c in Q_COEF[order]))[1]
+
+
+def transition_matrix(dt_s: float, order: int) -> NDArray[np.float64]:
+    """F = exp(A dt) of an n-integrator chain, shape (n, n): ``F_ij = dt^(j-i) / (j-i)!`` (j >= i)."""
+    c = (1.0, *taylor_coefficients(dt_s, order))
+    return np.array([[c[j - i] if j >= i else 0.0 for j in range(order)] for i in range(order)])
+
+
+def process_noise(dt_s: float, order: int, q: float) -> NDArray[np.float64]:
+    """Discrete process noise Q, shape (n, n), of white noise density q on the n-th state's rate."""
+    return unpack(np.array(_q_packed(dt_s, order, q)), order)
+
+
+def unpack(packed: NDArray[np.float64], order: int) -> NDArray[np.float64]:
+    """Packed upper triangles (..., n(n+1)/2) -> full symmetric matrices (..., n, n)."""
+    return packed[..., np.array(FULL[order])]

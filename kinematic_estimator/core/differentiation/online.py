@@ -1,0 +1,302 @@
+"""The online filter: a Kalman filter per channel, causal or with fixed-lag smoothing.
+
+:class:`AngleFilter` runs the plain-float kernels (:mod:`.kernels`) on the model of its
+:class:`~.config.FilterConfig` (:mod:`.model`), exactly discretised for each sample's dt, with q
+kept in step with the nominal sample period (the median of recent intervals). Behaviour at gaps,
+start-up, wrap-around, rejected samples and outliers, and the fixed lag: ``docs/filter_tuning.md``.
+
+Cost (F and Q cached per dt_ns): ``update`` ~3 us (CJ, angle only; ~4 us with a measured rate or a
+50 ms lag window), ``state_at`` ~1.4 us ahead and ~20 us 50 ms behind at 1 kHz (a 50-sample
+backward pass).
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+import operator
+from collections import deque
+
+import numpy as np
+from numpy.typing import NDArray
+
+from kinematic_estimator.core.differentiation.angles import wrap_angle
+from kinematic_estimator.core.differentiation.config import FilterConfig
+from kinematic_estimator.core.differentiation.kernels import (
+    ANGLE_UPDATE,
+    BACKWARD,
+    PREDICT_COV,
+    PREDICT_MEAN,
+    RATE_UPDATE,
+    Correction,
+    LagEntry,
+    initial_state,
+)
+from kinematic_estimator.core.differentiation.model import (
+    FULL,
+    Q_COEF,
+    discretise,
+    process_noise_density,
+    taylor_coefficients,
+)
+from kinematic_estimator.core.differentiation.noise import estimate_noise_std
+
+__all__ = [
+    "OUTLIER_FLOOR_RAD",
+    "OUTLIER_RESTART",
+    "AngleFilter",
+    "UpdateStatus",
+]
+
+_DT_WINDOW = 31  # intervals in the running median of dt
+
+_DT_EVERY = 16  # recompute that median every this many intervals (and while the window fills)
+
+_NOISE_WINDOW = 200  # samples in the online noise estimate
+
+_NOISE_MIN = 100  # samples needed before the online estimate replaces the configured value
+
+_NOISE_EVERY = 100  # recompute the online noise estimate every this many samples
+
+_CACHE_SIZE = 8  # (F, Q) entries kept, keyed by dt_ns
+
+_COUNTERS = ("accepted", "reinitialised", "duplicate", "out_of_order", "nonfinite", "outlier")
+
+
+class UpdateStatus(enum.Enum):
+    """What :meth:`AngleFilter.update` did with a sample."""
+
+    ACCEPTED = "accepted"
+    REINITIALISED = "reinitialised"  # accepted, and the filter restarted (first sample or a gap)
+    REJECTED_DUPLICATE = "duplicate"  # stamp equal to the last accepted one
+    REJECTED_OUT_OF_ORDER = "out_of_order"  # stamp older than the last accepted one
+    REJECTED_NONFINITE = "nonfinite"  # angle or rate NaN or infinite
+    REJECTED_OUTLIER = "outlier"  # innovation beyond the gate (one wrong sample must not steer the filter)
+
+
+#: Consecutive outliers after which the filter believes the measurements and restarts from them.
+OUTLIER_RESTART = 5
+
+#: An outlier is also at least this far (rad) from the prediction, so that a sensor noisier than
+#: configured (noise_rad too small) is not taken for a stream of outliers.
+OUTLIER_FLOOR_RAD = 0.2
+
+
+class AngleFilter:
+    """Online Kalman filter on an integrator chain, exactly discretised for each sample's actual dt.
+
+    One filter per channel. Feed samples with :meth:`update` in stamp order; read estimates with
+    :meth:`state_at` (predicted ahead of the last sample, fixed-lag smoothed behind it).
+    """
+
+    def __init__(self, config: FilterConfig) -> None:
+        """Create a filter with the given settings (validated by :class:`FilterConfig`)."""
+        if not isinstance(config, FilterConfig):
+            raise TypeError(f"config must be a FilterConfig, got {type(config).__name__}")
+        self._config = config
+        self._n = config.order
+        self._gap_ns = round(config.gap_s * 1e9)
+        self._lag_ns = round(config.fixed_lag_s * 1e9)
+        self._predict_mean = PREDICT_MEAN[self._n]
+        self._predict_cov = PREDICT_COV[self._n]
+        self._angle_update = ANGLE_UPDATE[self._n]
+        self._rate_update = RATE_UPDATE[self._n]
+        self._r_rate = config.rate_noise_rad_s**2
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget everything: state, window, noise estimate, dt history and counters."""
+        self._x: tuple[float, ...] = ()
+        self._p: tuple[float, ...] = ()
+        self._last: int | None = None
+        self._counts = dict.fromkeys(_COUNTERS, 0)
+        self._window: deque[LagEntry] = deque()
+        self._dts: deque[int] = deque(maxlen=_DT_WINDOW)
+        self._dt_nominal_ns = 0
+        self._noise = self._config.noise_rad
+        self._r = self._noise**2
+        self._angles: deque[float] = deque(maxlen=_NOISE_WINDOW)
+        self._since_noise = 0
+        self._q_coef: tuple[float, ...] = ()
+        self._cache: dict[int, tuple[tuple[float, ...], tuple[float, ...]]] = {}
+        self._outliers_in_row = 0
+
+    @property
+    def config(self) -> FilterConfig:
+        """The settings this filter was made with."""
+        return self._config
+
+    @property
+    def last_stamp_ns(self) -> int | None:
+        """Stamp (ns) of the last accepted sample; None before the first."""
+        return self._last
+
+    @property
+    def counters(self) -> dict[str, int]:
+        """Samples by outcome: accepted (including reinitialised), reinitialised, and the rejections.
+
+        ``accepted + duplicate + out_of_order + nonfinite + outlier`` is the number of :meth:`update` calls.
+        """
+        return dict(self._counts)
+
+    @property
+    def noise_rad(self) -> float:
+        """Measurement noise std (rad) in use: the online estimate, or the configured value."""
+        return self._noise
+
+    def update(self, stamp_ns: int, angle_rad: float, rate_rad_s: float | None = None) -> UpdateStatus:
+        """Process one sample: angle (rad, may be wrapped) and optionally a measured rate (rad/s).
+
+        Args:
+            stamp_ns: sample time, integer nanoseconds.
+            angle_rad: measured angle (rad).
+            rate_rad_s: measured rate (rad/s), with noise ``config.rate_noise_rad_s``; None if absent.
+
+        Returns:
+            What happened; a rejected sample leaves the state unchanged.
+        """
+        stamp = operator.index(stamp_ns)
+        angle = float(angle_rad)
+        rate = None if rate_rad_s is None else float(rate_rad_s)
+        status = self._classify(stamp, angle, rate)
+        if status is UpdateStatus.ACCEPTED and self._is_outlier(stamp, angle):
+            self._outliers_in_row += 1
+            status = UpdateStatus.REJECTED_OUTLIER
+            if self._outliers_in_row >= OUTLIER_RESTART:
+                status = UpdateStatus.REINITIALISED
+        if status is UpdateStatus.ACCEPTED or status is UpdateStatus.REINITIALISED:
+            self._outliers_in_row = 0
+        self._counts[status.value] += 1
+        if status is UpdateStatus.ACCEPTED or status is UpdateStatus.REINITIALISED:
+            if status is UpdateStatus.REINITIALISED:
+                self._counts["accepted"] += 1
+                self._reinitialise(stamp, angle, rate)
+            else:
+                self._step(stamp, angle, rate)
+            self._last = stamp
+            if self._config.estimate_noise:
+                self._observe_noise(angle)
+        return status
+
+    def _classify(self, stamp: int, angle: float, rate: float | None) -> UpdateStatus:
+        if not math.isfinite(angle) or (rate is not None and not math.isfinite(rate)):
+            return UpdateStatus.REJECTED_NONFINITE
+        last = self._last
+        if last is None or stamp - last > self._gap_ns:
+            return UpdateStatus.REINITIALISED
+        if stamp == last:
+            return UpdateStatus.REJECTED_DUPLICATE
+        if stamp < last:
+            return UpdateStatus.REJECTED_OUT_OF_ORDER
+        return UpdateStatus.ACCEPTED
+
+    def _is_outlier(self, stamp: int, angle: float) -> bool:
+        """Whether the angle's innovation is beyond the gate (in predicted standard deviations)."""
+        gate = self._config.outlier_gate_sigma
+        if gate <= 0.0 or not self._q_coef:  # no process noise yet: the second sample after a start
+            return False
+        taylor, q = self._model(stamp - self._last)  # type: ignore[operator]
+        predicted = self._predict_mean(self._x, taylor)[0]
+        variance = self._predict_cov(self._p, taylor, q)[0] + self._r
+        innovation = wrap_angle(angle - predicted)
+        return innovation * innovation > max(gate * gate * variance, OUTLIER_FLOOR_RAD * OUTLIER_FLOOR_RAD)
+
+    def _reinitialise(self, stamp: int, angle: float, rate: float | None) -> None:
+        self._x, self._p = initial_state(self._n, angle, rate, self._r, self._r_rate)
+        if self._lag_ns > 0:
+            self._window.clear()
+            self._window.append(LagEntry(stamp, self._x, self._p, None, ()))
+
+    def _step(self, stamp: int, angle: float, rate: float | None) -> None:
+        dt_ns = stamp - self._last  # type: ignore[operator]
+        self._note_interval(dt_ns)
+        taylor, q = self._model(dt_ns)
+        x_pred = self._predict_mean(self._x, taylor)
+        p_pred = self._predict_cov(self._p, taylor, q)
+        x, p, first = self._angle_update(x_pred, p_pred, wrap_angle(angle - x_pred[0]), self._r)
+        corrections: tuple[Correction, ...] = (first,)
+        if rate is not None:
+            x, p, second = self._rate_update(x, p, rate - x[1], self._r_rate)
+            corrections = (first, second)
+        self._x, self._p = x, p
+        if self._lag_ns > 0:
+            self._store(LagEntry(stamp, x_pred, p_pred, taylor, corrections))
+
+    def _store(self, entry: LagEntry) -> None:
+        window = self._window
+        window.append(entry)
+        cutoff = entry.stamp_ns - self._lag_ns
+        while len(window) > 1 and window[1].stamp_ns <= cutoff:
+            window.popleft()
+
+    def _model(self, dt_ns: int) -> tuple[tuple[float, ...], tuple[float, ...]]:
+        """(F's Taylor coefficients, packed Q) for an interval, from a small LRU cache keyed by dt_ns."""
+        cache = self._cache
+        entry = cache.pop(dt_ns, None)
+        if entry is None:
+            entry = discretise(dt_ns * 1e-9, self._n, self._q_coef)
+            if len(cache) >= _CACHE_SIZE:
+                del cache[next(iter(cache))]
+        cache[dt_ns] = entry
+        return entry
+
+    def _note_interval(self, dt_ns: int) -> None:
+        """Track the nominal dt (running median of recent intervals) and keep q in step with it."""
+        dts = self._dts
+        dts.append(dt_ns)
+        if len(dts) < _DT_WINDOW or self._counts["accepted"] % _DT_EVERY == 0:
+            nominal = sorted(dts)[len(dts) // 2]
+            if nominal != self._dt_nominal_ns:
+                self._dt_nominal_ns = nominal
+                self._refresh_q()
+
+    def _refresh_q(self) -> None:
+        cfg = self._config
+        q = process_noise_density(self._noise, self._dt_nominal_ns * 1e-9, cfg.bandwidth_hz, self._n)
+        self._q_coef = tuple(q * c for c in Q_COEF[self._n])
+        self._cache.clear()
+
+    def _observe_noise(self, angle: float) -> None:
+        """Online noise estimate: every _NOISE_EVERY samples, from the last _NOISE_WINDOW angles."""
+        self._angles.append(angle)
+        self._since_noise += 1
+        if len(self._angles) >= _NOISE_MIN and self._since_noise >= _NOISE_EVERY:
+            self._since_noise = 0
+            estimate = estimate_noise_std(np.fromiter(self._angles, np.float64, len(self._angles)))
+            self._noise = max(estimate, 1e-6 * self._config.noise_rad)
+            self._r = self._noise**2
+            if self._dt_nominal_ns:
+                self._refresh_q()
+
+    def state_at(self, stamp_ns: int) -> NDArray[np.float64] | None:
+        """Estimated ``[angle (rad), rate (rad/s), accel (rad/s^2)]`` at a stamp (ns), shape (3,).
+
+        At or after the last sample: the filtered state propagated by the model (mean only).
+        Within the fixed-lag window (``last - fixed_lag_s <= stamp < last``): the smoothed state at
+        the latest sample not after ``stamp``, propagated to ``stamp``. Otherwise (older than the
+        window, before the first sample since the last (re)initialisation, nothing yet): None.
+        """
+        stamp = operator.index(stamp_ns)
+        last = self._last
+        if last is None:
+            return None
+        if stamp >= last:
+            return self._propagate(self._x, stamp - last)
+        if stamp < last - self._lag_ns or not self._window or stamp < self._window[0].stamp_ns:
+            return None
+        return self._smoothed(stamp)
+
+    def _propagate(self, x: tuple[float, ...], dt_ns: int) -> NDArray[np.float64]:
+        if dt_ns:
+            x = self._predict_mean(x, taylor_coefficients(dt_ns * 1e-9, self._n))
+        return np.array(x[:3])
+
+    def _smoothed(self, stamp: int) -> NDArray[np.float64]:
+        """Fixed-lag smoothed state at stamp: ``x_pred + P_pred lambda`` there, then propagated."""
+        entry, lam = BACKWARD[self._n](self._window, stamp)
+        p = entry.p_pred
+        x = tuple(
+            xi + sum([p[k] * v for k, v in zip(row, lam, strict=True)])
+            for xi, row in zip(entry.x_pred, FULL[self._n], strict=True)
+        )
+        return self._propagate(x, stamp - entry.stamp_ns)
