@@ -25,8 +25,13 @@ setup(
     entry_points={
         "console_scripts": [
             f"estimator_node = {PACKAGE_NAME}.estimator_node:main",
-            f"replay_node = {PACKAGE_NAME}.replay_node:main",
+            "replay_node = msg_tools.replay_node:main",
             "msg_tools = msg_tools.cli:main",
+        ],
+        # The estimator's subcommands of the generic msg_tools command (msg_tools.verb.VERB_GROUP).
+        "msg_tools.verbs": [
+            f"{verb} = {PACKAGE_NAME}.offline.verbs:{verb.capitalize()}Verb"
+            for verb in ("synth", "estimate", "evaluate", "plot")
         ],
     },
 )

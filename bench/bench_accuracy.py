@@ -1,10 +1,10 @@
 """Part 3: accuracy of the rates and accelerations, each method at its default against its best.
 
-On synthesised trajectories (:func:`msg_tools.synth.trajectory`: exact closed-form truth, seeded
-white noise on the angles) -- the paper's scenario (:class:`~msg_tools.synth.Scenario` defaults)
+On synthesised trajectories (:func:`kinematic_estimator.offline.synth.trajectory`: exact closed-form truth, seeded
+white noise on the angles) -- the paper's scenario (:class:`~kinematic_estimator.offline.synth.Scenario` defaults)
 and the same motion three times faster (every frequency x3, every acceleration amplitude x9, so the
 angles trace the same path in a third of the time) -- at 100 Hz and 1 kHz, 10 s, with angle noise
-1e-4, 1e-3 and 1e-2 rad: the RMS error against :func:`msg_tools.synth.ground_truth` of theta',
+1e-4, 1e-3 and 1e-2 rad: the RMS error against :func:`kinematic_estimator.offline.synth.ground_truth` of theta',
 theta'', l', l'', d', d'' (both contacts / links) and p3'' (both components), over 1 s <= t <= T -
 0.1 s, for
 
@@ -55,7 +55,7 @@ from kinematic_estimator.core import kinematics
 from kinematic_estimator.core.config import EstimatorConfig, default_values, estimator_config
 from kinematic_estimator.core.differentiation import MODELS, FilterConfig, finite_difference
 from kinematic_estimator.core.pipeline import EstimatorPipeline, Side
-from msg_tools.synth import Scenario, SineTerm, Trajectory, ground_truth, trajectory
+from kinematic_estimator.offline.synth import Scenario, SineTerm, Trajectory, ground_truth, trajectory
 
 __all__ = [
     "HEADER",

@@ -35,7 +35,8 @@ from pathlib import Path
 
 import numpy as np
 
-from bench.common import OUT_DIR, ROOT, child_env, domain_id, percentiles, print_table, stop_process
+from bench.common import OUT_DIR, ROOT, child_env, domain_id, percentiles, print_table
+from msg_tools.processes import stop_process
 
 __all__ = ["HEADER", "NODES", "RateResult", "main", "run"]
 

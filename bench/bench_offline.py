@@ -5,7 +5,7 @@
   by :func:`write_tactile_bag` and cached under ``out/bench/bags``.
 * In a fresh subprocess each (so that peak memory, ``VmHWM``, belongs to that job alone):
   reading it (:class:`~msg_tools.bag.BagReader` + rclpy deserialisation of the tactile messages),
-  :func:`msg_tools.estimate.estimate_bag` on it (online, the default), and ``--offline`` (RTS).
+  :func:`kinematic_estimator.offline.estimate.estimate_bag` on it (online, the default), and ``--offline`` (RTS).
   Two bag sizes show whether memory stays flat as the bag grows.
 * The core alone, in this process: :func:`~kinematic_estimator.core.kinematics.solve` vectorised,
   :func:`~kinematic_estimator.core.kinematics.solve_one` per sample, the pipeline per pair, and
@@ -34,6 +34,8 @@ from pathlib import Path
 import numpy as np
 
 from bench.common import OUT_DIR, ROOT, child_env, cpu_seconds, domain_id, peak_rss_mb, print_table, stage_times
+from kinematic_estimator.interface import JOINT_NAMES
+from kinematic_estimator.offline.synth import ARM_FRAMES, tactile_topics
 
 __all__ = [
     "HEADER",
@@ -55,10 +57,7 @@ RATE_HZ = 1000.0
 NOISE_RAD = 1e-3
 BAG_DIR = OUT_DIR / "bags"
 _BAG_VERSION = 1  # bump when write_tactile_bag changes what it writes
-_TOPICS = (
-    ("/tactile/right/contact_angle", "right_arm", "theta1"),
-    ("/tactile/left/contact_angle", "left_arm", "theta2"),
-)
+_TOPICS = tuple(zip(tactile_topics("angle"), ARM_FRAMES, JOINT_NAMES[:2], strict=True))
 _STAMP = struct.Struct("<iI")  # header.stamp, right after the 4-byte CDR encapsulation
 _DOUBLE = struct.Struct("<d")
 _SENTINEL = 0.1234567890123  # a value whose bytes occur once in the template message
@@ -78,7 +77,7 @@ def _templates() -> list[tuple[bytes, int]]:
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Header
 
-    from kinematic_estimator.conversions import ns_to_stamp
+    from msg_tools.stamps import ns_to_stamp
     from msg_tools.typesupport import serialize
 
     out = []
@@ -101,7 +100,7 @@ def _check_templates(templates: list[tuple[bytes, int]], stamps: np.ndarray, ang
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Header
 
-    from kinematic_estimator.conversions import ns_to_stamp
+    from msg_tools.stamps import ns_to_stamp
     from msg_tools.typesupport import serialize
 
     picks = {0, len(stamps) - 1, *random.Random(0).sample(range(len(stamps)), min(50, len(stamps)))}
@@ -122,8 +121,8 @@ def write_tactile_bag(path: Path, samples: int, rate_hz: float = RATE_HZ, noise_
     patched in, checked against :func:`msg_tools.typesupport.serialize` on a sample of them.
     """
     from kinematic_estimator.core.config import default_values, estimator_config
+    from kinematic_estimator.offline.synth import Scenario, trajectory
     from msg_tools.bag import BagWriter
-    from msg_tools.synth import Scenario, trajectory
 
     offset = estimator_config(default_values()).geometry.left_arm_offset_m
     traj = trajectory(Scenario(rate_hz=rate_hz, duration_s=samples / rate_hz, noise_rad=noise_rad), offset)
@@ -184,7 +183,7 @@ def read_bag(path: Path) -> int:
 def _estimate(path: Path, offline: bool) -> int:
     """estimate_bag with the default parameters (as ``msg_tools estimate IN OUT``); returns estimates."""
     from kinematic_estimator.core.config import default_values, estimator_config
-    from msg_tools.estimate import estimate_bag
+    from kinematic_estimator.offline.estimate import estimate_bag
 
     out = OUT_DIR / "tmp" / f"estimate_{path.name}{'_offline' if offline else ''}"
     try:
@@ -198,7 +197,7 @@ def _measure_here(kind: str, path: Path) -> dict[str, object]:
     """One measurement in this (fresh) process: time, CPU, RSS after imports and peak RSS."""
     import rclpy.serialization  # noqa: F401 - imports before the baseline RSS, as the job needs them
 
-    import msg_tools.estimate  # noqa: F401
+    import kinematic_estimator.offline.estimate  # noqa: F401
 
     rss_start = peak_rss_mb()
     cpu0, start = cpu_seconds(), time.perf_counter()
@@ -243,7 +242,7 @@ def core_speeds(quick: bool) -> list[tuple[str, float]]:
     from kinematic_estimator.core import kinematics
     from kinematic_estimator.core.config import default_values, estimator_config
     from kinematic_estimator.core.pipeline import EstimatorPipeline, Side
-    from msg_tools.synth import Scenario, trajectory
+    from kinematic_estimator.offline.synth import Scenario, trajectory
     from msg_tools.typesupport import serialize
 
     config = estimator_config(default_values())
@@ -307,20 +306,17 @@ def core_speeds(quick: bool) -> list[tuple[str, float]]:
 
 
 def _encoder_speed(estimates: list, config: object) -> list[tuple[str, float]]:
-    """The output messages through estimate.py's direct CDR encoder, if it has one."""
-    from msg_tools import estimate
+    """The output messages through the offline tools' direct CDR encoder."""
+    from kinematic_estimator.offline.output_encoder import OutputEncoder
 
-    make = getattr(estimate, "OutputEncoder", None)
-    if make is None:
-        return []
-    encoder = make("base", config.geometry, False)  # type: ignore[attr-defined]
+    encoder = OutputEncoder("base", config.geometry, False)  # type: ignore[attr-defined]
 
     def encode() -> int:
         for item in estimates:
             encoder.encode(item)
         return len(estimates)
 
-    return [("output messages: estimate.OutputEncoder (direct CDR), per estimate", _best_rate(encode, 1))]
+    return [("output messages: OutputEncoder (direct CDR), per estimate", _best_rate(encode, 1))]
 
 
 # -- profile --------------------------------------------------------------------------------
@@ -337,7 +333,7 @@ _STAGES = (  # (stage, path fragments); the first match wins
     ("pairing", ("core/pairing.py",)),
     ("kinematics", ("core/kinematics.py",)),
     ("pipeline (sample assembly, batching, counters)", ("core/pipeline.py",)),
-    ("estimate.py (decode loop, batching, encoding)", ("msg_tools/estimate.py",)),
+    ("estimate.py (decode loop, batching, encoding)", ("offline/estimate.py", "offline/output_encoder.py")),
 )
 
 

@@ -1,7 +1,8 @@
 """Shared helpers of the benchmarks: child-process environment, /proc readings, tables.
 
 Every benchmark that starts rclpy in a child process confines it to loopback DDS and to one
-domain id (:func:`child_env`); CPU time and peak memory come from ``/proc`` (no psutil).
+domain id (:func:`child_env`, :func:`msg_tools.processes.ros_env`); CPU time and peak memory come
+from ``/proc`` (no psutil).
 """
 
 from __future__ import annotations
@@ -9,13 +10,13 @@ from __future__ import annotations
 import cProfile
 import os
 import pstats
-import signal
-import subprocess
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
+
+from msg_tools.processes import ros_env
 
 __all__ = [
     "OUT_DIR",
@@ -28,7 +29,6 @@ __all__ = [
     "percentiles",
     "print_table",
     "stage_times",
-    "stop_process",
 ]
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -47,13 +47,7 @@ def domain_id() -> int:
 
 def child_env(domain: int) -> dict[str, str]:
     """The environment of a child process: loopback DDS, ``domain``, this repository importable."""
-    env = dict(os.environ)
-    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    env["ROS_DOMAIN_ID"] = str(domain)
-    env["PYTHONPATH"] = os.pathsep.join(p for p in (str(ROOT), env.get("PYTHONPATH", "")) if p)
-    env["PYTHONUNBUFFERED"] = "1"
-    env.setdefault("RCUTILS_COLORIZED_OUTPUT", "0")
-    return env
+    return ros_env(domain, [ROOT])
 
 
 def cpu_seconds(pid: int | str = "self") -> float:
@@ -69,18 +63,6 @@ def peak_rss_mb(pid: int | str = "self") -> float:
         if line.startswith("VmHWM:"):
             return int(line.split()[1]) / 1024.0
     raise RuntimeError(f"no VmHWM in /proc/{pid}/status")
-
-
-def stop_process(process: subprocess.Popen, timeout_s: float = 10.0) -> int:
-    """SIGINT the process (a ROS node shuts down cleanly), SIGKILL it if stuck; its exit code."""
-    if process.poll() is None:
-        process.send_signal(signal.SIGINT)
-        try:
-            process.wait(timeout_s)
-        except subprocess.TimeoutExpired:
-            process.kill()
-            process.wait()
-    return process.returncode
 
 
 def percentiles(values: Sequence[float], points: Sequence[float]) -> list[float]:

@@ -15,11 +15,21 @@ import importlib
 import sys
 
 import rclpy
-from rclpy.executors import ExternalShutdownException
 from rclpy.experimental.events_executor import EventsExecutor
+from rclpy.node import Node
 from rclpy.utilities import remove_ros_args
 
+from msg_tools.ros_node import run_node
+
 __all__ = ["main"]
+
+
+def _spin_events(node: Node) -> int:
+    executor = EventsExecutor()
+    executor.add_node(node)
+    while rclpy.ok():  # spin_once: this rclpy's EventsExecutor.spin() takes no events here
+        executor.spin_once(timeout_sec=0.1)
+    return 0
 
 
 def main(args: list[str] | None = None) -> int:
@@ -31,21 +41,8 @@ def main(args: list[str] | None = None) -> int:
         return 2
     module, name = target[0].split(":", 1)
     node_class = getattr(importlib.import_module(module), name)
-    rclpy.init(args=argv)
-    node = None
-    try:
-        node = node_class()
-        executor = EventsExecutor()
-        executor.add_node(node)
-        while rclpy.ok():  # spin_once: this rclpy's EventsExecutor.spin() takes no events here
-            executor.spin_once(timeout_sec=0.1)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    ros_only = [arg for arg in argv if arg != target[0]]  # run_node's --help parser takes no other argument
+    return run_node(node_class, "events_node", __doc__.splitlines()[0], args=ros_only, run=_spin_events)
 
 
 if __name__ == "__main__":

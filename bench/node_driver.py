@@ -2,7 +2,7 @@
 
 ``python -m bench.node_driver send --node-pid PID --rates 100 500 --pairs 2000``
     Publishes paired tactile messages (sensor_msgs/JointState, the same header stamp on the right
-    and the left message of a pair; angles from :func:`msg_tools.synth.trajectory`, noise 1e-3
+    and the left message of a pair; angles from :func:`kinematic_estimator.offline.synth.trajectory`, noise 1e-3
     rad) at each rate in turn, paced by ``time.sleep`` against absolute deadlines. The messages are
     serialised before sending starts, so a publish is one ``publish_raw``. Prints ``ready`` once
     DDS has matched both publishers (plus a settle time), waits for ``go`` on stdin, and prints one
@@ -51,15 +51,15 @@ from std_msgs.msg import Header
 from trajectory_msgs.msg import JointTrajectory
 
 from bench.common import cpu_seconds, stage_times
-from kinematic_estimator.conversions import ns_to_stamp
 from kinematic_estimator.core.config import default_values, estimator_config
-from kinematic_estimator.estimator_node import _INPUT_QOS
-from msg_tools.synth import Scenario, trajectory
+from kinematic_estimator.interface import CONFIGURATION_TOPIC, INPUT_QOS, absolute
+from kinematic_estimator.offline.synth import Scenario, tactile_topics, trajectory
+from msg_tools.stamps import ns_to_stamp
 
 __all__ = ["CALLBACK_NODES", "Segment", "main", "plan_segments"]
 
-TACTILE_TOPICS = ("/tactile/right/contact_angle", "/tactile/left/contact_angle")
-OUTPUT_TOPIC = "/object/configuration"
+TACTILE_TOPICS = tactile_topics("angle")
+OUTPUT_TOPIC = absolute(CONFIGURATION_TOPIC)
 _RECEIVE_QOS = QoSProfile(depth=10000)  # reliable, as the node's outputs: we must not lose any
 _STAMP = struct.Struct("<iI")  # builtin_interfaces/Time right after the 4-byte CDR encapsulation
 _FIRST_STAMP_S = 1.0
@@ -120,7 +120,7 @@ class _Sender:
 
     def _publisher(self, topic: str, index: int):
         callbacks = PublisherEventCallbacks(matched=lambda info: self._matched.__setitem__(index, info.current_count))
-        return self.node.create_publisher(JointState, topic, _INPUT_QOS, event_callbacks=callbacks)
+        return self.node.create_publisher(JointState, topic, INPUT_QOS, event_callbacks=callbacks)
 
     def wait_matched(self, timeout_s: float) -> bool:
         """Spin until both publishers are matched, then settle; False on timeout."""

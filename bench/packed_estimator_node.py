@@ -1,7 +1,7 @@
 """What-if for the node benchmark: ``estimator_node`` publishing pre-serialised outputs.
 
 The same node (a subclass, nothing else changed) except that each estimate's messages are packed
-into CDR bytes by :class:`msg_tools.estimate.OutputEncoder` (the bytes ``msg_tools estimate``
+into CDR bytes by :class:`kinematic_estimator.offline.output_encoder.OutputEncoder` (the bytes ``msg_tools estimate``
 writes, checked against the message path) and published raw (``Publisher.publish(bytes)``),
 instead of being built as rclpy message objects and converted by rclpy. It measures what moving
 that encoder into ``conversions`` and using it in the node would buy; it relies on the node's
@@ -12,13 +12,12 @@ from __future__ import annotations
 
 import sys
 
-import rclpy
-from rclpy.executors import ExternalShutdownException
-
 from kinematic_estimator import conversions
+from kinematic_estimator.core.config import ParameterFileError
 from kinematic_estimator.core.pipeline import ObjectEstimate
-from kinematic_estimator.estimator_node import EstimatorNode
-from msg_tools.estimate import OutputEncoder
+from kinematic_estimator.estimator_node import EstimatorNode, StartupError
+from kinematic_estimator.offline.output_encoder import OutputEncoder
+from msg_tools.ros_node import run_node
 
 __all__ = ["PackedEstimatorNode", "main"]
 
@@ -42,18 +41,13 @@ class PackedEstimatorNode(EstimatorNode):
 
 def main(args: list[str] | None = None) -> int:
     """Spin the node until interrupted."""
-    rclpy.init(args=sys.argv if args is None else args)
-    node = None
-    try:
-        node = PackedEstimatorNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node(
+        PackedEstimatorNode,
+        "packed_estimator_node",
+        "estimator_node publishing pre-serialised outputs (benchmark what-if).",
+        args=args,
+        startup_errors=(StartupError, ParameterFileError),
+    )
 
 
 if __name__ == "__main__":

@@ -17,8 +17,6 @@ from __future__ import annotations
 
 import sys
 
-import rclpy
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Header
@@ -27,11 +25,12 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 from kinematic_estimator import conversions
 from kinematic_estimator.core.config import default_values, estimator_config
 from kinematic_estimator.core.pairing import ApproximateTimePairer, Pair, Side
-from kinematic_estimator.estimator_node import _INPUT_QOS, _OUTPUT_QOS  # the very same QoS
+from kinematic_estimator.interface import CONFIGURATION_TOPIC, INPUT_QOS, JOINT_NAMES, OUTPUT_QOS, TACTILE_TOPICS
+from msg_tools.ros_node import run_node
 
 __all__ = ["RelayNode", "main"]
 
-_JOINT_NAMES = ["theta1", "theta2"]
+_JOINT_NAMES = list(JOINT_NAMES[:2])  # theta1, theta2
 
 
 class RelayNode(Node):
@@ -41,16 +40,11 @@ class RelayNode(Node):
         super().__init__("relay_node")
         config = estimator_config(default_values())
         self._pairer: ApproximateTimePairer[float] = ApproximateTimePairer(config.sync_queue_size, config.sync_slop_ns)
-        self._frame_id = str(config.extra.get("base_frame_id", "base"))
-        self._publisher = self.create_publisher(JointTrajectory, conversions.CONFIGURATION_TOPIC, _OUTPUT_QOS)
+        self._frame_id = config.base_frame_id
+        self._publisher = self.create_publisher(JointTrajectory, CONFIGURATION_TOPIC, OUTPUT_QOS)
         self._subscriptions_in = [
-            self.create_subscription(
-                JointState,
-                f"tactile/{name}/contact_angle",
-                lambda msg, side=side: self._on_tactile(side, msg),
-                _INPUT_QOS,
-            )
-            for side, name in ((Side.RIGHT, "right"), (Side.LEFT, "left"))
+            self.create_subscription(JointState, topic, lambda msg, side=side: self._on_tactile(side, msg), INPUT_QOS)
+            for side, topic in zip((Side.RIGHT, Side.LEFT), TACTILE_TOPICS["angle"], strict=True)
         ]
 
     def _on_tactile(self, side: Side, msg: JointState) -> None:
@@ -70,18 +64,9 @@ class RelayNode(Node):
 
 def main(args: list[str] | None = None) -> int:
     """Spin the relay until interrupted (the global executor, as ``estimator_node`` does)."""
-    rclpy.init(args=sys.argv if args is None else args)
-    node = None
-    try:
-        node = RelayNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node(
+        RelayNode, "relay_node", "The estimator's inputs paired and relayed (benchmark reference).", args=args
+    )
 
 
 if __name__ == "__main__":

@@ -3,13 +3,14 @@
 ``python -m bench.soak --duration 60`` (or ``python bench/soak.py``): ``msg_tools synth`` writes a
 bag at ``--rate`` Hz for ``--duration`` s; ``estimator_node`` (use_sim_time, config/estimator.yaml),
 ``msg_tools record`` and ``replay_node`` (publishing /clock, started paused and resumed once the
-estimator and the recorder are subscribed: :func:`msg_tools.demo._resume_when_ready`) run as
-separate processes on real DDS, confined to loopback. Then every tactile message that went in is
-accounted for from the estimator's final /diagnostics -- lost in transport (DDS dropped it before
-the estimator took it: overload; counted from the publisher's sequence numbers), rejected with a
-counted reason, unpaired, or paired and published -- every published configuration is looked for
-in the recorded bag, and the estimator's resident memory (VmRSS from ``/proc/<pid>/status``) is
-printed at the start and the end.
+estimator and the recorder are subscribed:
+:func:`kinematic_estimator.offline.resume_replay.resume_when_ready`) run as separate processes on
+real DDS, confined to loopback, as the demo runs them (:mod:`kinematic_estimator.offline.demo`).
+Then every tactile message that went in is accounted for from the estimator's final /diagnostics
+-- lost in transport (DDS dropped it before the estimator took it: overload; counted from the
+publisher's sequence numbers), rejected with a counted reason, unpaired, or paired and published --
+every published configuration is looked for in the recorded bag, and the estimator's resident
+memory (VmRSS from ``/proc/<pid>/status``) is printed at the start and the end.
 
 Prints the counts and exits 0 when every check holds, 1 otherwise; inputs lost in transport are
 accounted for, so they are a printed note, not a failure. ``test_reliability_soak`` runs it for
@@ -22,7 +23,6 @@ import argparse
 import os
 import re
 import shutil
-import subprocess
 import sys
 import time
 import warnings
@@ -34,25 +34,35 @@ from typing import Any
 if __package__ in (None, ""):  # python bench/soak.py
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from msg_tools.demo import CONFIG, ROOT, TACTILE, Processes, _env, _resume_when_ready
+from bench.common import ROOT
+from kinematic_estimator.interface import (
+    CONFIGURATION_TOPIC,
+    DIAGNOSTICS_TOPIC,
+    GROUND_TRUTH_TOPICS,
+    NODE_NAME,
+    PASSIVE_JOINT_TOPIC,
+    absolute,
+)
+from kinematic_estimator.offline.demo import (
+    READY_SUBSCRIBERS,
+    TACTILE,
+    child_env,
+    estimator_args,
+    replay_args,
+    synthesise,
+)
+from kinematic_estimator.offline.resume_replay import resume_when_ready
+from msg_tools.processes import ProcessGroup
 
 __all__ = ["SoakResult", "check", "main", "notes", "rss_kib", "run_soak"]
 
 #: Largest growth of the estimator's RSS from start to end that counts as flat (KiB).
 RSS_GROWTH_LIMIT_KIB = 30 * 1024
-_ESTIMATOR_ARGS = (
-    "-m",
-    "kinematic_estimator.estimator_node",
-    "--ros-args",
-    "--params-file",
-    str(CONFIG / "estimator.yaml"),
-    "-p",
-    "use_sim_time:=true",
-)
-#: What the recorder records: the inputs, the outputs checked, and the ground truth that
-#: msg_tools.demo's graph wait expects a subscriber for (markers and the passive joint's truth are
-#: left out: at 1 kHz on two cores the recorder would compete with the estimator for CPU).
-RECORDED = (*TACTILE, "/object/configuration", "/object/passive_joint", "/ground_truth/configuration", "/diagnostics")
+CONFIGURATION, PASSIVE_JOINT = absolute(CONFIGURATION_TOPIC), absolute(PASSIVE_JOINT_TOPIC)
+#: What the recorder records: the inputs, the outputs checked, and the ground truth that the demo's
+#: graph wait expects a subscriber for (markers and the passive joint's truth are left out: at
+#: 1 kHz on two cores the recorder would compete with the estimator for CPU).
+RECORDED = (*TACTILE, CONFIGURATION, PASSIVE_JOINT, GROUND_TRUTH_TOPICS[0], DIAGNOSTICS_TOPIC)
 _PAIRING_REJECTS = ("duplicate", "out_of_order", "late")  # the pipeline counts these as rejected too
 _PAIRING_KEYS = ("received_right", "received_left", "paired", "duplicate", "out_of_order", "late", "unpaired")
 
@@ -94,28 +104,14 @@ class SoakResult:
         return {k.removeprefix("rejected "): int(v) for k, v in self.diagnostics.items() if k.startswith("rejected ")}
 
 
-def _synthesise(out_dir: Path, env: dict[str, str], rate_hz: float, duration_s: float) -> None:
-    args = ["-m", "msg_tools.cli", "synth", str(out_dir / "input"), "--overwrite"]
-    args += ["--rate", f"{rate_hz:g}", "--duration", f"{duration_s:g}"]
-    done = subprocess.run([sys.executable, *args], env=env, cwd=ROOT, capture_output=True, text=True)
-    if done.returncode != 0:
-        raise RuntimeError(f"synth failed: {done.stderr.strip()}")
-
-
-def _replay_args(bag: Path) -> list[str]:
-    return ["-m", "kinematic_estimator.replay_node", "--ros-args", "-p", f"bag:={bag}"] + [
-        arg for p in ("publish_clock:=true", "start_paused:=true") for arg in ("-p", p)
-    ]
-
-
 def _play(out_dir: Path, env: dict[str, str], duration_s: float, result: SoakResult) -> None:
     """Estimator, recorder and replay up; resume; wait for the end; RSS sampled at start and end."""
-    procs = Processes(env, out_dir)
+    procs = ProcessGroup(env, out_dir)
     try:
-        estimator = procs.start("estimator_node", _ESTIMATOR_ARGS)
+        estimator = procs.start(NODE_NAME, estimator_args("-p", "use_sim_time:=true"))
         procs.start("record", ["-m", "msg_tools.cli", "record", str(out_dir / "recorded"), *RECORDED])
-        replay = procs.start("replay_node", _replay_args(out_dir / "input"))
-        if not _resume_when_ready(env, 30.0):
+        replay = procs.start("replay_node", replay_args(out_dir / "input"))
+        if not resume_when_ready(env, 30.0, READY_SUBSCRIBERS):
             raise RuntimeError(f"estimator, recorder or replay did not come up: see {out_dir}/*.log")
         result.rss_kib.append(rss_kib(estimator.pid))
         time.sleep(min(2.0, duration_s / 2))
@@ -125,7 +121,7 @@ def _play(out_dir: Path, env: dict[str, str], duration_s: float, result: SoakRes
             raise RuntimeError(f"replay_node exited with {status}: see {out_dir}/replay_node.log")
         time.sleep(2.5)  # the last outputs and two more /diagnostics (1 s period) reach the recorder
         result.rss_kib.append(rss_kib(estimator.pid))
-        if procs.stop("estimator_node") != 0:
+        if procs.stop(NODE_NAME) != 0:
             raise RuntimeError(f"estimator_node did not exit cleanly: see {out_dir}/estimator_node.log")
         procs.stop("record")
         result.recorder_lost = recorder_losses((out_dir / "record.log").read_text())
@@ -154,7 +150,7 @@ def _read_back(out_dir: Path, result: SoakResult) -> None:
             with BagReader(out_dir / "recorded") as reader:
                 for raw, msg in reader.decoded():
                     counts[raw.topic] = counts.get(raw.topic, 0) + 1
-                    if raw.topic == "/diagnostics":
+                    if raw.topic == DIAGNOSTICS_TOPIC:
                         _take_diagnostics(msg, result.diagnostics)
                 listed = {t.name: t.message_count for t in reader.info.topics}
         except BagError as exc:
@@ -164,13 +160,13 @@ def _read_back(out_dir: Path, result: SoakResult) -> None:
     if listed != counts:
         result.bag_problems.append(f"the bag lists {listed}, its messages are {counts}")
     result.recorded_inputs = [counts.get(t, 0) for t in TACTILE]
-    result.recorded_configurations = counts.get("/object/configuration", 0)
-    result.recorded_passive_joints = counts.get("/object/passive_joint", 0)
+    result.recorded_configurations = counts.get(CONFIGURATION, 0)
+    result.recorded_passive_joints = counts.get(PASSIVE_JOINT, 0)
 
 
 def _take_diagnostics(msg: Any, into: dict[str, str]) -> None:
     for status in msg.status:
-        if status.name.startswith("estimator_node: "):
+        if status.name.startswith(f"{NODE_NAME}: "):
             into.update({kv.key: kv.value for kv in status.values})
 
 
@@ -181,9 +177,11 @@ def run_soak(out_dir: Path, duration_s: float, rate_hz: float = 1000.0, domain_i
     for stale in ("input", "recorded"):
         if (out_dir / stale).exists():
             shutil.rmtree(out_dir / stale)
-    env = _env(domain_id if domain_id is not None else int(os.environ.get("ROS_DOMAIN_ID") or 1 + os.getpid() % 100))
+    if domain_id is None:
+        domain_id = int(os.environ.get("ROS_DOMAIN_ID") or 1 + os.getpid() % 100)
+    env = child_env(domain_id)
     result = SoakResult()
-    _synthesise(out_dir, env, rate_hz, duration_s)
+    synthesise(out_dir / "input", rate_hz=rate_hz, duration_s=duration_s)
     _play(out_dir, env, duration_s, result)
     _read_back(out_dir, result)
     result.wall_s = time.monotonic() - started
@@ -214,8 +212,8 @@ def check(result: SoakResult) -> list[str]:
     if explained != r.count("paired"):
         failures.append(f"paired {r.count('paired')} != published + unusable + dropped on reset = {explained}")
     lost = r.recorder_lost
-    configurations = r.recorded_configurations + lost.get("/object/configuration", 0)
-    joints = r.recorded_passive_joints + lost.get("/object/passive_joint", 0)
+    configurations = r.recorded_configurations + lost.get(CONFIGURATION, 0)
+    joints = r.recorded_passive_joints + lost.get(PASSIVE_JOINT, 0)
     if configurations != r.count("published") or joints != r.count("published"):
         failures.append(
             f"published {r.count('published')}, recorded {r.recorded_configurations} configurations "

@@ -1,7 +1,8 @@
 """ROS messages <-> the core's numbers. No node, no rclpy context: only message classes.
 
-The output messages are built here once, so the node, ``msg_tools estimate`` and the synthetic
-ground truth publish exactly the same layout:
+Names, types and constants of the interface are :mod:`kinematic_estimator.interface`'s. The output
+messages are built here once, so the node, ``msg_tools estimate`` and the synthetic ground truth
+publish exactly the same layout:
 
 * ``object/configuration`` (trajectory_msgs/JointTrajectory): :data:`JOINT_NAMES`, one point with
   positions, velocities and accelerations (SI units; d1, d2 from the sliding reference;
@@ -18,7 +19,7 @@ import math
 from collections.abc import Sequence
 
 import numpy as np
-from builtin_interfaces.msg import Duration, Time
+from builtin_interfaces.msg import Duration
 from geometry_msgs.msg import Point, PointStamped, Quaternion, Transform, Twist, Vector3
 from sensor_msgs.msg import JointState
 from std_msgs.msg import ColorRGBA, Header
@@ -32,36 +33,32 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from kinematic_estimator.core.kinematics import ArmGeometry, KinematicsSolution
 from kinematic_estimator.core.pipeline import ObjectEstimate
+from kinematic_estimator.interface import (
+    CONFIGURATION_TOPIC,
+    CONTACT_RADIUS_FRACTION,
+    JOINT_NAMES,
+    MARKER_PERIOD_NS,
+    MARKERS_TOPIC,
+    MAX_ABS_ANGLE_RAD,
+    PASSIVE_JOINT_NAME,
+    PASSIVE_JOINT_TOPIC,
+)
+from msg_tools.stamps import ns_to_stamp, stamp_to_ns
 
 __all__ = [
-    "CONFIGURATION_TOPIC",
-    "JOINT_NAMES",
-    "MARKERS_TOPIC",
-    "MAX_ABS_ANGLE_RAD",
-    "PASSIVE_JOINT_NAME",
-    "PASSIVE_JOINT_TOPIC",
     "EstimateMessages",
     "InvalidMessageError",
+    "MarkerThrottle",
     "configuration_message",
     "contact_point_to_angle",
     "joint_state_to_angle",
+    "joint_values",
     "marker_array",
     "ns_to_stamp",
     "passive_joint_message",
     "stamp_to_ns",
+    "tactile_to_angle",
 ]
-
-#: The largest |contact angle| (rad) accepted: (-pi, pi] and [0, 2 pi) conventions both fit inside.
-MAX_ABS_ANGLE_RAD = 2.0 * math.pi
-
-CONFIGURATION_TOPIC = "object/configuration"
-PASSIVE_JOINT_TOPIC = "object/passive_joint"
-MARKERS_TOPIC = "object/markers"
-_MARKER_PERIOD_NS = 33_000_000  # markers are for eyes: ~30 Hz of stamp time, whatever the input rate
-
-#: joint_names of object/configuration, in this order.
-JOINT_NAMES = ("theta1", "theta2", "l1", "l2", "d1", "d2", "q3")
-PASSIVE_JOINT_NAME = "passive_joint"
 
 
 class InvalidMessageError(ValueError):
@@ -70,17 +67,6 @@ class InvalidMessageError(ValueError):
     def __init__(self, reason: str, detail: str) -> None:
         super().__init__(detail)
         self.reason = reason
-
-
-def stamp_to_ns(stamp: Time) -> int:
-    """builtin_interfaces/Time -> integer nanoseconds."""
-    return stamp.sec * 1_000_000_000 + stamp.nanosec
-
-
-def ns_to_stamp(stamp_ns: int) -> Time:
-    """Integer nanoseconds (>= 0) -> builtin_interfaces/Time."""
-    sec, nanosec = divmod(int(stamp_ns), 1_000_000_000)
-    return Time(sec=sec, nanosec=nanosec)
 
 
 def joint_state_to_angle(msg: JointState) -> tuple[int, float, float | None]:
@@ -125,6 +111,22 @@ def contact_point_to_angle(msg: PointStamped, min_radius_m: float) -> tuple[int,
     return stamp_ns, math.atan2(y, x)
 
 
+def tactile_to_angle(msg: JointState | PointStamped, arm_radius_m: float) -> tuple[int, float, float | None]:
+    """(stamp_ns, contact angle rad, measured rate rad/s or None) of either tactile input type.
+
+    A JointState as :func:`joint_state_to_angle` reads it; a PointStamped as
+    :func:`contact_point_to_angle` does, refusing points within :data:`CONTACT_RADIUS_FRACTION`
+    of ``arm_radius_m`` of the arm's centre (no rate).
+
+    Raises:
+        InvalidMessageError: as those two functions do.
+    """
+    if isinstance(msg, JointState):
+        return joint_state_to_angle(msg)
+    stamp_ns, angle = contact_point_to_angle(msg, CONTACT_RADIUS_FRACTION * arm_radius_m)
+    return stamp_ns, angle, None
+
+
 def _checked_stamp(header: Header) -> int:
     stamp_ns = stamp_to_ns(header.stamp)
     if stamp_ns == 0:
@@ -147,12 +149,12 @@ def configuration_message(
     which JointTrajectoryPoint defines as 'not specified'.
     """
     point = JointTrajectoryPoint(
-        positions=_joint_values(theta, solution.l, solution.d),
+        positions=joint_values(theta, solution.l, solution.d),
         time_from_start=Duration(),
     )
     if with_rates:
-        point.velocities = _joint_values(theta_rate, solution.l_rate, solution.d_rate)
-        point.accelerations = _joint_values(theta_accel, solution.l_accel, solution.d_accel)
+        point.velocities = joint_values(theta_rate, solution.l_rate, solution.d_rate)
+        point.accelerations = joint_values(theta_accel, solution.l_accel, solution.d_accel)
     return JointTrajectory(
         header=Header(stamp=ns_to_stamp(stamp_ns), frame_id=frame_id),
         joint_names=list(JOINT_NAMES),
@@ -160,8 +162,9 @@ def configuration_message(
     )
 
 
-def _joint_values(theta: np.ndarray, l: np.ndarray, d: np.ndarray) -> list[float]:
-    """[theta1, theta2, l1, l2, d1, d2, q3] (or their derivatives: q3's is theta2 - theta1 too)."""
+def joint_values(theta: Sequence[float], l: Sequence[float], d: Sequence[float]) -> list[float]:
+    """[theta1, theta2, l1, l2, d1, d2, q3] (:data:`JOINT_NAMES` order), or their derivatives
+    (q3's is theta2 - theta1 too), as floats; each argument has the two contacts' values (2,)."""
     return [float(v) for v in (theta[0], theta[1], l[0], l[1], d[0], d[1], theta[1] - theta[0])]
 
 
@@ -263,17 +266,32 @@ def _points_marker(
     return marker
 
 
+class MarkerThrottle:
+    """Whether an estimate's markers are due: at most one per :data:`MARKER_PERIOD_NS` of stamp time."""
+
+    def __init__(self) -> None:
+        self._last_ns: int | None = None
+
+    def due(self, stamp_ns: int) -> bool:
+        """True (and the period restarts) if markers may go out for ``stamp_ns``."""
+        last = self._last_ns
+        if last is None or stamp_ns - last >= MARKER_PERIOD_NS:
+            self._last_ns = stamp_ns
+            return True
+        return False
+
+
 class EstimateMessages:
     """The messages one estimate turns into, exactly as the node publishes them.
 
     Shared by ``estimator_node`` and ``msg_tools estimate``, so a bag processed offline holds the
     same messages the node would have published: none for an unusable estimate, positions only
-    while a filter warms up, markers at most every 33 ms of stamp time.
+    while a filter warms up, markers at most every :data:`MARKER_PERIOD_NS` of stamp time.
     """
 
     def __init__(self, frame_id: str, geometry: ArmGeometry, publish_markers: bool) -> None:
         self.frame_id, self.geometry, self.publish_markers = frame_id, geometry, publish_markers
-        self._last_marker_ns: int | None = None
+        self._markers = MarkerThrottle()
 
     def build(self, estimate: ObjectEstimate) -> list[tuple[str, object]]:
         """(relative topic, message) pairs for one estimate; empty when it is unusable."""
@@ -293,9 +311,7 @@ class EstimateMessages:
             (CONFIGURATION_TOPIC, configuration_message(*args, with_rates=with_rates)),
             (PASSIVE_JOINT_TOPIC, passive_joint_message(*args, with_rates=with_rates)),
         ]
-        last = self._last_marker_ns
-        if self.publish_markers and (last is None or estimate.stamp_ns - last >= _MARKER_PERIOD_NS):
-            self._last_marker_ns = estimate.stamp_ns
+        if self.publish_markers and self._markers.due(estimate.stamp_ns):
             out.append(
                 (
                     MARKERS_TOPIC,

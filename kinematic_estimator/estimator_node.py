@@ -1,6 +1,7 @@
 """``estimator_node``: tactile contact angles in, object configuration and passive-joint state out.
 
-Interface (names are node-relative, so namespaces and ``--ros-args -r`` remaps apply):
+Interface (:mod:`kinematic_estimator.interface`; names are node-relative, so namespaces and
+``--ros-args -r`` remaps apply):
 
 Subscribes (sensor-data QoS):
     ``tactile/right/contact_angle``, ``tactile/left/contact_angle`` (sensor_msgs/JointState,
@@ -31,31 +32,27 @@ as ``<side> lost in transport`` from the publisher's sequence numbers (WARN).
 
 Start-up errors -- a parameter out of range, of the wrong type, or a parameter file rcl cannot
 parse -- end the node with one line on stderr and exit code 2; undeclared parameters are ignored,
-as in every ROS node, with a warning naming them.
+as in every ROS node, with a warning naming them. At run time a parameter change is checked in
+the on-set callback (a refused change keeps the old values) and applied in the post-set callback
+(the filters restart), as ros2/demos' ``set_parameters_callback.py`` does.
 """
 
 from __future__ import annotations
 
-import argparse
 import math
 import sys
 from collections.abc import Sequence
 from typing import Any
 
-import rclpy
-import rclpy.exceptions
-import rclpy.utilities
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PointStamped
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.event_handler import PublisherEventCallbacks
-from rclpy.executors import ExternalShutdownException
-from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.publisher import Publisher
-from rclpy.qos import QoSProfile, qos_profile_sensor_data
+from rclpy.qos import QoSProfile
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Header
 from std_srvs.srv import Trigger
@@ -65,6 +62,7 @@ from visualization_msgs.msg import MarkerArray
 from kinematic_estimator import conversions
 from kinematic_estimator.core.config import (
     PARAMETERS,
+    EstimatorConfig,
     ParameterFileError,
     check_parameter,
     estimator_config,
@@ -78,46 +76,27 @@ from kinematic_estimator.core.pipeline import (
     Side,
 )
 from kinematic_estimator.diagnostics import FrequencyWindow, StatusBuilder
-from kinematic_estimator.ros_parameters import descriptor, rcl_error_text
-
-__all__ = ["EstimatorNode", "main"]
-
-NODE_NAME = "estimator_node"
-_SIDES = {Side.RIGHT: "right", Side.LEFT: "left"}
-# Reliable, keep-last: a slow consumer cannot grow our memory beyond this many samples per topic, and
-# a consumer (msg_tools record) that stalls for up to 1 s of 1 kHz outputs still gets every one.
-_OUTPUT_QOS = QoSProfile(depth=1000)
-# Sensor-data QoS (best effort, volatile), with room for a burst of 1 kHz samples while we are busy
-# (0.1 s: deeper would let the outputs fall further behind the measurements when we are overloaded;
-# what DDS drops beyond it is counted, see _SequenceGaps).
-_INPUT_QOS = QoSProfile(
-    depth=100,
-    reliability=qos_profile_sensor_data.reliability,
-    durability=qos_profile_sensor_data.durability,
-    history=qos_profile_sensor_data.history,
+from kinematic_estimator.interface import (
+    CONFIGURATION_TOPIC,
+    DIAGNOSTICS_QOS,
+    DIAGNOSTICS_TOPIC,
+    INPUT_QOS,
+    LEFT_OFFSET_TOPIC,
+    MARKERS_QOS,
+    MARKERS_TOPIC,
+    NODE_NAME,
+    OUTPUT_QOS,
+    PASSIVE_JOINT_TOPIC,
+    RESET_SERVICE,
+    SIDES,
+    TACTILE_TOPICS,
 )
+from msg_tools.ros_node import descriptor, run_node
+from msg_tools.transport import SequenceGaps
 
+__all__ = ["EstimatorNode", "StartupError", "main"]
 
-class _SequenceGaps:
-    """Messages lost before they reached us, from gaps in the publisher's sequence numbers.
-
-    A best-effort input that overflows its queue (we are overloaded) or its transport loses
-    messages silently; the publication sequence number that DDS delivers with each message shows
-    the gap. A number that does not increase is another (or a restarted) publisher: counting
-    restarts from it. Meaningful with one publisher per topic (the diagnostics say when not).
-    """
-
-    def __init__(self) -> None:
-        self.lost = 0
-        self._last: int | None = None
-
-    def see(self, info: dict[str, Any]) -> None:
-        sequence = info.get("publication_sequence_number") if isinstance(info, dict) else None
-        if not sequence:  # an rmw without sequence numbers
-            return
-        last, self._last = self._last, sequence
-        if last is not None and sequence > last + 1:
-            self.lost += sequence - last - 1
+_SIDES = {Side.RIGHT: SIDES[0], Side.LEFT: SIDES[1]}
 
 
 class StartupError(RuntimeError):
@@ -136,9 +115,10 @@ class EstimatorNode(Node):
             self._pipeline = EstimatorPipeline(estimator_config(self._values))
         except ValueError as exc:
             raise StartupError(str(exc)) from None
-        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.add_on_set_parameters_callback(self._check_parameters)
+        self.add_post_set_parameters_callback(self._apply_parameters)
         self._last_receipt_ns: list[int | None] = [None, None]
-        self._gaps = [_SequenceGaps(), _SequenceGaps()]
+        self._gaps = [SequenceGaps(), SequenceGaps()]  # what DDS dropped before we took it
         self._last_accepted_ns: dict[str, int] = {}  # by stream, for the future-stamp check
         self._last_delay_s = [math.nan, math.nan]
         self._rates = [FrequencyWindow(), FrequencyWindow(), FrequencyWindow()]  # over steady time
@@ -177,32 +157,29 @@ class EstimatorNode(Node):
 
     def _create_interfaces(self) -> None:
         mode = self._values["input_mode"]
-        msg_type, suffix = (JointState, "contact_angle") if mode == "angle" else (PointStamped, "contact_point")
+        msg_type = JointState if mode == "angle" else PointStamped
         self._subscriptions_in = [
             self.create_subscription(
-                msg_type,
-                f"tactile/{_SIDES[side]}/{suffix}",
-                lambda msg, info, side=side: self._on_tactile(side, msg, info),
-                _INPUT_QOS,
+                msg_type, topic, lambda msg, info, side=side: self._on_tactile(side, msg, info), INPUT_QOS
             )
-            for side in (Side.RIGHT, Side.LEFT)
+            for side, topic in zip((Side.RIGHT, Side.LEFT), TACTILE_TOPICS[mode], strict=True)
         ]
-        self._offset_sub = self.create_subscription(PointStamped, "arms/left_offset", self._on_offset, _INPUT_QOS)
+        self._offset_sub = self.create_subscription(PointStamped, LEFT_OFFSET_TOPIC, self._on_offset, INPUT_QOS)
         self._publishers_out = {
-            conversions.CONFIGURATION_TOPIC: self._publisher(JointTrajectory, conversions.CONFIGURATION_TOPIC),
-            conversions.PASSIVE_JOINT_TOPIC: self._publisher(MultiDOFJointTrajectory, conversions.PASSIVE_JOINT_TOPIC),
-            conversions.MARKERS_TOPIC: self._publisher(MarkerArray, conversions.MARKERS_TOPIC, QoSProfile(depth=10)),
+            CONFIGURATION_TOPIC: self._publisher(JointTrajectory, CONFIGURATION_TOPIC),
+            PASSIVE_JOINT_TOPIC: self._publisher(MultiDOFJointTrajectory, PASSIVE_JOINT_TOPIC),
+            MARKERS_TOPIC: self._publisher(MarkerArray, MARKERS_TOPIC, MARKERS_QOS),
         }
         self._messages = self._make_message_builder()
-        self._diag_pub = self._publisher(DiagnosticArray, "/diagnostics", QoSProfile(depth=10))
-        self._reset_srv = self.create_service(Trigger, "~/reset", self._on_reset)
+        self._diag_pub = self._publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, DIAGNOSTICS_QOS)
+        self._reset_srv = self.create_service(Trigger, RESET_SERVICE, self._on_reset)
         # Diagnostics run on the steady clock: they must keep coming when the inputs (and, with
         # use_sim_time, the clock) stop, since that is exactly when they matter.
         self._diag_timer = self.create_timer(
             self._values["diagnostics_period_s"], self._publish_diagnostics, clock=self._steady
         )
 
-    def _publisher(self, msg_type: type, topic: str, qos: QoSProfile = _OUTPUT_QOS) -> Publisher:
+    def _publisher(self, msg_type: type, topic: str, qos: QoSProfile = OUTPUT_QOS) -> Publisher:
         """A publisher without rclpy's default QoS-event handlers (the subscriber side reports an
         incompatible QoS too): each handler is one more entry in every wait set the executor
         builds, which at 1 kHz is most of our CPU time."""
@@ -217,11 +194,7 @@ class EstimatorNode(Node):
         self._last_receipt_ns[side] = now_ns
         self._rates[side].event()
         try:
-            if isinstance(msg, JointState):
-                stamp_ns, angle, rate = conversions.joint_state_to_angle(msg)
-            else:
-                stamp_ns, angle = conversions.contact_point_to_angle(msg, 0.05 * self._values["arm_radius"])
-                rate = None
+            stamp_ns, angle, rate = conversions.tactile_to_angle(msg, self._values["arm_radius"])
         except conversions.InvalidMessageError as exc:
             self._count_reject(exc.reason, f"{_SIDES[side]} input rejected: {exc}")
             return
@@ -246,11 +219,11 @@ class EstimatorNode(Node):
         stamp_ns, now_ns = conversions.stamp_to_ns(msg.header.stamp), self.get_clock().now().nanoseconds
         if not self._accept_stamp("offset", stamp_ns, now_ns):
             text = self._future_text(stamp_ns, now_ns)
-            self._count_reject("offset_future_stamp", f"arms/left_offset rejected: {text}")
+            self._count_reject("offset_future_stamp", f"{LEFT_OFFSET_TOPIC} rejected: {text}")
             return
         event, samples = self._pipeline.add_arm_offset(stamp_ns, msg.point.x, msg.point.y)
         if event is not InputEvent.QUEUED:
-            self._count_reject(f"offset_{event.value}", f"arms/left_offset rejected: {event.value}")
+            self._count_reject(f"offset_{event.value}", f"{LEFT_OFFSET_TOPIC} rejected: {event.value}")
         self._publish(samples)
 
     def _accept_stamp(self, stream: str, stamp_ns: int, now_ns: int) -> bool:
@@ -319,22 +292,28 @@ class EstimatorNode(Node):
         return response
 
     # -- parameters ------------------------------------------------------------------------
-    def _on_set_parameters(self, parameters: list[Parameter]) -> SetParametersResult:
-        """Validate every change before it applies; a refused change keeps the old values."""
+    def _changed(self, parameters: list[Parameter]) -> tuple[dict[str, Any], EstimatorConfig]:
+        """The values and configuration with ``parameters`` changed; ValueError if they are refused."""
         values = dict(self._values)
-        try:
-            for parameter in parameters:
-                if parameter.name == "use_sim_time":
-                    continue
+        for parameter in parameters:
+            if parameter.name != "use_sim_time":
                 values[parameter.name] = check_parameter(parameter.name, parameter.value)
-            config = estimator_config(values)
+        return values, estimator_config(values)
+
+    def _check_parameters(self, parameters: list[Parameter]) -> SetParametersResult:
+        """On-set: validate the changes together, change nothing (a refused change keeps the old values)."""
+        try:
+            self._changed(parameters)
         except ValueError as exc:
             return SetParametersResult(successful=False, reason=str(exc))
-        self._values = values
+        return SetParametersResult(successful=True)
+
+    def _apply_parameters(self, parameters: list[Parameter]) -> None:
+        """Post-set: the changes are accepted and set; apply them (the filters restart)."""
+        self._values, config = self._changed(parameters)
         self._pipeline.reconfigure(config)
         self._messages = self._make_message_builder()
         self.get_logger().info(f"parameters changed ({', '.join(p.name for p in parameters)}): filters restarted")
-        return SetParametersResult(successful=True)
 
     # -- diagnostics -----------------------------------------------------------------------
     def _publish_diagnostics(self) -> None:
@@ -444,45 +423,17 @@ _FLAG_LEVELS = (
 )
 
 
-def _parse_cli(argv: list[str]) -> None:
-    """Handle ``--help`` (the non-ROS arguments); ROS arguments go to rclpy untouched."""
-    parser = argparse.ArgumentParser(
-        prog=NODE_NAME,
-        description="Two-link object kinematics from tactile contact angles. "
-        "Run: ros2 run kinematic_estimator estimator_node --ros-args --params-file config/estimator.yaml",
-        epilog="Parameters: " + ", ".join(spec.name for spec in PARAMETERS),
-    )
-    parser.parse_args(argv)
-
-
 def main(args: list[str] | None = None) -> int:
     """Entry point of ``ros2 run kinematic_estimator estimator_node``."""
-    argv = sys.argv if args is None else args
-    try:
-        _parse_cli(rclpy.utilities.remove_ros_args(argv)[1:])
-        rclpy.init(args=argv)
-    except _rclpy.RCLError as exc:  # e.g. a parameter file rcl's YAML parser refuses
-        print(f"{NODE_NAME}: refusing to start: {rcl_error_text(exc)}", file=sys.stderr)
-        return 2
-    node = None
-    try:
-        node = EstimatorNode()
-        rclpy.spin(node)
-    except (
-        StartupError,
-        ParameterFileError,
-        rclpy.exceptions.InvalidParameterValueException,
-        rclpy.exceptions.InvalidParameterTypeException,
-    ) as exc:
-        print(f"{NODE_NAME}: refusing to start: {exc}", file=sys.stderr)
-        return 2
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node(
+        EstimatorNode,
+        NODE_NAME,
+        "Two-link object kinematics from tactile contact angles. "
+        "Run: ros2 run kinematic_estimator estimator_node --ros-args --params-file config/estimator.yaml",
+        epilog="Parameters: " + ", ".join(spec.name for spec in PARAMETERS),
+        args=args,
+        startup_errors=(StartupError, ParameterFileError),
+    )
 
 
 if __name__ == "__main__":

@@ -30,7 +30,7 @@ import sys
 import threading
 import time
 from collections.abc import Iterator, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -38,6 +38,7 @@ import yaml
 
 from msg_tools.bag import BagWriter
 from msg_tools.errors import UnknownMessageTypeError
+from msg_tools.transport import SequenceGaps
 from msg_tools.typesupport import get_message_class, message_definition, normalize_type_name
 from msg_tools.yaml_echo import get_field, message_to_csv_row, message_to_yaml
 
@@ -183,15 +184,7 @@ class _TopicState:
     count: int = 0
     subscription: Any = None
     problem: str = ""
-    lost: int = 0  # messages the publisher numbered that never reached us (we fell behind)
-    last_sequence: int | None = None
-
-    def see(self, sequence: int) -> None:
-        """Count a gap in the publisher's sequence numbers; one that does not increase is another
-        (or a restarted) publisher, and counting restarts from it."""
-        last, self.last_sequence = self.last_sequence, sequence
-        if last is not None and sequence > last + 1:
-            self.lost += sequence - last - 1
+    gaps: SequenceGaps = field(default_factory=SequenceGaps)  # messages that never reached us (we fell behind)
 
 
 class _Recorder:
@@ -245,8 +238,7 @@ class _Recorder:
         log_time = self.node.get_clock().now().nanoseconds
         publish_time = int(info.get("source_timestamp") or 0) or log_time
         self.writer.write_raw(state.name, bytes(data), log_time, publish_time)
-        if sequence := info.get("publication_sequence_number"):
-            state.see(int(sequence))
+        state.gaps.see(info)
         state.count += 1
         self.total += 1
 
@@ -256,7 +248,7 @@ class _Recorder:
         parts = []
         for state in self.topics.values():
             note = "" if state.subscription is not None else f" ({state.problem or 'never appeared'})"
-            note += f" (lost {state.lost})" if state.lost else ""
+            note += f" (lost {state.gaps.lost})" if state.gaps.lost else ""
             parts.append(f"{state.name} {state.count}{note}")
         return f"recorded {self.total} message{'s' if self.total != 1 else ''} to {path}: " + ", ".join(parts)
 

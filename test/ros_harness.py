@@ -1,15 +1,14 @@
 """Shared test machinery for tests that run real nodes over real DDS (loopback, own domain id).
 
-A node under test runs as a separate process (``python -m kinematic_estimator.<node>``), started by
-:func:`start_node`; the test talks to it through a :class:`Probe`, an ordinary rclpy node in the
-test process with publishers and subscribers. Nothing here fakes rclpy or DDS.
+A node under test runs as a separate process (``python -m kinematic_estimator.estimator_node``,
+``python -m msg_tools.replay_node``, ...), started by :func:`start_node`; the test talks to it
+through a :class:`Probe`, an ordinary rclpy node in the test process with publishers and
+subscribers. Nothing here fakes rclpy or DDS.
 """
 
 from __future__ import annotations
 
 import contextlib
-import os
-import signal
 import subprocess
 import sys
 import time
@@ -23,17 +22,15 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 
+from msg_tools.processes import ros_env, stop_process
+
 ROOT = Path(__file__).resolve().parents[1]
 RELIABLE = QoSProfile(depth=10000)
 
 
 def node_env() -> dict[str, str]:
     """The environment for a node subprocess: loopback DDS, this test process's domain id."""
-    env = dict(os.environ)
-    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    env["PYTHONPATH"] = os.pathsep.join([str(ROOT), env.get("PYTHONPATH", "")])
-    env["PYTHONUNBUFFERED"] = "1"
-    return env
+    return ros_env(python_path=[ROOT])
 
 
 def ros_args(parameters: dict[str, Any] | None = None, params_file: Path | None = None) -> list[str]:
@@ -60,18 +57,6 @@ def start_node(module: str, args: Sequence[str] = (), log_path: Path | None = No
         stop_process(process)
         if log is not subprocess.DEVNULL:
             log.close()
-
-
-def stop_process(process: subprocess.Popen, timeout_s: float = 10.0) -> int:
-    """SIGINT, wait; SIGKILL if it does not end. Returns the exit code."""
-    if process.poll() is None:
-        process.send_signal(signal.SIGINT)
-        try:
-            process.wait(timeout_s)
-        except subprocess.TimeoutExpired:
-            process.kill()
-            process.wait()
-    return process.returncode
 
 
 class Probe:

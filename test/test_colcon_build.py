@@ -3,7 +3,9 @@
 ``ros2 run kinematic_estimator <exe>`` looks for ``<prefix>/lib/kinematic_estimator/<exe>`` of a
 package it finds in the ament index; the parameter file must be under ``share/``. This test builds a
 copy of the working tree in a temporary colcon workspace and checks exactly that, then runs each
-executable's ``--help`` from a shell that sourced the workspace, as a user would.
+executable's ``--help`` from a shell that sourced the workspace, as a user would -- and the
+estimator's ``msg_tools`` subcommands (entry points of ``msg_tools.verbs``) through the installed
+``msg_tools``, down to a synthesised bag whose info the installed command prints.
 """
 
 from __future__ import annotations
@@ -16,6 +18,8 @@ import tarfile
 from pathlib import Path
 
 import pytest
+
+from kinematic_estimator.interface import TACTILE_TOPICS, absolute
 
 ROOT = Path(__file__).resolve().parents[1]
 EXECUTABLES = ("estimator_node", "replay_node", "msg_tools")
@@ -92,3 +96,30 @@ def test_executable_runs_after_sourcing_workspace(workspace: Path, exe: str, tmp
         timeout=60,
     ).stdout
     assert str(workspace / "install") in imported_from
+
+
+def _installed(workspace: Path, command: str, cwd: Path) -> subprocess.CompletedProcess:
+    script = f"source '{workspace}/install/setup.bash' && {command}"
+    return subprocess.run(["bash", "-c", script], cwd=cwd, capture_output=True, text=True, timeout=120)
+
+
+@pytest.mark.parametrize("verb", ["synth", "estimate", "evaluate", "plot"])
+def test_estimator_verbs_reach_the_installed_msg_tools(workspace: Path, verb: str, tmp_path: Path) -> None:
+    msg_tools = workspace / "install" / "kinematic_estimator" / "lib" / "kinematic_estimator" / "msg_tools"
+    result = _installed(workspace, f"'{msg_tools}' --help", tmp_path)
+    assert result.returncode == 0 and verb in result.stdout, result.stdout + result.stderr
+    result = _installed(workspace, f"'{msg_tools}' {verb} --help", tmp_path)
+    assert result.returncode == 0, result.stderr
+    assert f"usage: msg_tools {verb}" in result.stdout
+
+
+def test_installed_synth_finds_the_installed_config_and_writes_a_bag(workspace: Path, tmp_path: Path) -> None:
+    """Run outside the checkout: the default scenario and parameters come from the installed share/."""
+    msg_tools = workspace / "install" / "kinematic_estimator" / "lib" / "kinematic_estimator" / "msg_tools"
+    synth = _installed(workspace, f"'{msg_tools}' synth bag --duration 0.5", tmp_path)
+    assert synth.returncode == 0, synth.stderr
+    assert synth.stdout.startswith("wrote bag: 50 samples per sensor at 100 Hz")
+    info = _installed(workspace, f"'{msg_tools}' info bag", tmp_path)
+    assert info.returncode == 0, info.stderr
+    right = absolute(TACTILE_TOPICS["angle"][0])
+    assert f"Topic: {right} | Type: sensor_msgs/msg/JointState | Count: 50" in info.stdout

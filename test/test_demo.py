@@ -15,6 +15,7 @@ from pathlib import Path
 
 import pytest
 
+from kinematic_estimator.interface import CONFIGURATION_TOPIC, GROUND_TRUTH_TOPICS, PASSIVE_JOINT_TOPIC, absolute
 from msg_tools.bag import bag_info
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
@@ -25,7 +26,15 @@ ROOT = Path(__file__).resolve().parents[1]
 def test_demo_runs_end_to_end_and_its_checks_pass(tmp_path: Path) -> None:
     out = tmp_path / "demo"
     result = subprocess.run(
-        [sys.executable, "-m", "msg_tools.demo", "--out", str(out), "--domain-id", os.environ["ROS_DOMAIN_ID"]],
+        [
+            sys.executable,
+            "-m",
+            "kinematic_estimator.offline.demo",
+            "--out",
+            str(out),
+            "--domain-id",
+            os.environ["ROS_DOMAIN_ID"],
+        ],
         cwd=ROOT,
         capture_output=True,
         text=True,
@@ -44,7 +53,7 @@ def test_demo_runs_end_to_end_and_its_checks_pass(tmp_path: Path) -> None:
     # What it says it left behind is there and readable.
     info = bag_info(out / "recorded")
     counts = {t.name: t.message_count for t in info.topics}
-    assert counts["/object/configuration"] == counts["/ground_truth/configuration"] == 1000
+    assert counts[absolute(CONFIGURATION_TOPIC)] == counts[GROUND_TRUTH_TOPICS[0]] == 1000
     assert (out / "fig4.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     leftover = subprocess.run(["pgrep", "-f", f"out {out}|bag:={out}"], capture_output=True, text=True)
     assert leftover.stdout.strip() == "", "the demo left processes running"
@@ -64,14 +73,14 @@ def test_live_outputs_agree_with_offline_estimate(tmp_path: Path) -> None:
     import numpy as np
 
     from kinematic_estimator.core.config import estimator_config, load_parameter_file
-    from msg_tools.estimate import estimate_bag
+    from kinematic_estimator.offline.estimate import estimate_bag
 
     out = tmp_path / "demo"
     result = subprocess.run(
         [
             sys.executable,
             "-m",
-            "msg_tools.demo",
+            "kinematic_estimator.offline.demo",
             "--out",
             str(out),
             "--rate",
@@ -87,7 +96,7 @@ def test_live_outputs_agree_with_offline_estimate(tmp_path: Path) -> None:
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-2000:]
     config = estimator_config(load_parameter_file(ROOT / "config" / "estimator.yaml"))
     estimate_bag(out / "input", tmp_path / "offline", config)
-    for topic in ("/object/configuration", "/object/passive_joint"):
+    for topic in (absolute(CONFIGURATION_TOPIC), absolute(PASSIVE_JOINT_TOPIC)):
         live, offline = _by_stamp(out / "recorded", topic), _by_stamp(tmp_path / "offline", topic)
         assert sorted(live) == sorted(offline) and len(live) == 1000, topic
         for stamp, msg in live.items():

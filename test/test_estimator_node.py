@@ -24,9 +24,18 @@ from std_msgs.msg import Header
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory, MultiDOFJointTrajectory
 
-from kinematic_estimator.conversions import JOINT_NAMES, ns_to_stamp, stamp_to_ns
+from kinematic_estimator.conversions import ns_to_stamp, stamp_to_ns
 from kinematic_estimator.core.config import default_values, estimator_config
-from msg_tools.synth import Scenario, SineTerm, ground_truth, trajectory
+from kinematic_estimator.interface import (
+    CONFIGURATION_TOPIC,
+    DIAGNOSTICS_TOPIC,
+    JOINT_NAMES,
+    LEFT_OFFSET_TOPIC,
+    PASSIVE_JOINT_TOPIC,
+    RESET_SERVICE,
+    absolute,
+)
+from kinematic_estimator.offline.synth import Scenario, SineTerm, ground_truth, tactile_topics, trajectory
 from ros_harness import Probe, ros_args, start_node
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow, pytest.mark.usefixtures("ros_context")]
@@ -41,14 +50,14 @@ class Feed:
     def __init__(self, probe: Probe, mode: str = "angle", offset: bool = False) -> None:
         self.probe = probe
         self.mode = mode
-        msg_type, suffix = (JointState, "contact_angle") if mode == "angle" else (PointStamped, "contact_point")
-        self.pubs = [probe.publisher(msg_type, f"/tactile/{side}/{suffix}") for side in ("right", "left")]
-        self.offset_pub = probe.publisher(PointStamped, "/arms/left_offset") if offset else None
-        self.configs = probe.subscribe(JointTrajectory, "/object/configuration")
-        self.joints = probe.subscribe(MultiDOFJointTrajectory, "/object/passive_joint")
-        self.diagnostics = probe.subscribe(DiagnosticArray, "/diagnostics")
+        msg_type = JointState if mode == "angle" else PointStamped
+        self.pubs = [probe.publisher(msg_type, topic) for topic in tactile_topics(mode)]
+        self.offset_pub = probe.publisher(PointStamped, absolute(LEFT_OFFSET_TOPIC)) if offset else None
+        self.configs = probe.subscribe(JointTrajectory, absolute(CONFIGURATION_TOPIC))
+        self.joints = probe.subscribe(MultiDOFJointTrajectory, absolute(PASSIVE_JOINT_TOPIC))
+        self.diagnostics = probe.subscribe(DiagnosticArray, DIAGNOSTICS_TOPIC)
         probe.wait_matched(self.pubs + ([self.offset_pub] if self.offset_pub else []))
-        probe.wait_for_publisher("/object/configuration")
+        probe.wait_for_publisher(absolute(CONFIGURATION_TOPIC))
         probe.spin_for(0.5)  # discovery is seen from both ends at slightly different times
 
     def message(self, side: int, stamp_ns: int, angle: float):
@@ -301,16 +310,16 @@ def test_time_jump_backwards_resets_and_continues(probe: Probe, tmp_path: Path) 
 
 def _set_parameter(probe: Probe, name: str, value: ParameterValue) -> bool:
     request = SetParameters.Request(parameters=[ParameterMsg(name=name, value=value)])
-    return probe.call(SetParameters, "/estimator_node/set_parameters", request).results[0].successful
+    return probe.call(SetParameters, absolute("~/set_parameters"), request).results[0].successful
 
 
 def _get_parameter(probe: Probe, name: str) -> ParameterValue:
-    return probe.call(GetParameters, "/estimator_node/get_parameters", GetParameters.Request(names=[name])).values[0]
+    return probe.call(GetParameters, absolute("~/get_parameters"), GetParameters.Request(names=[name])).values[0]
 
 
 def test_parameter_change_at_run_time_is_validated(probe: Probe, tmp_path: Path) -> None:
     with start_node(NODE, ros_args(), tmp_path / "node.log"):
-        probe.wait_for_publisher("/object/configuration")
+        probe.wait_for_publisher(absolute(CONFIGURATION_TOPIC))
         bad = ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=-1.0)
         assert not _set_parameter(probe, "arm_radius", bad)
         assert _get_parameter(probe, "arm_radius").double_value == pytest.approx(0.06)
@@ -319,7 +328,7 @@ def test_parameter_change_at_run_time_is_validated(probe: Probe, tmp_path: Path)
         good = ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=3.0)
         assert _set_parameter(probe, "filter.bandwidth_hz", good)
         assert _get_parameter(probe, "filter.bandwidth_hz").double_value == pytest.approx(3.0)
-        reset = probe.call(Trigger, "/estimator_node/reset", Trigger.Request())
+        reset = probe.call(Trigger, absolute(RESET_SERVICE), Trigger.Request())
         assert reset.success
 
 

@@ -1,4 +1,4 @@
-"""msg_tools.evaluate and msg_tools.plot on small synthesised bags (2 s at 100 Hz: 200 samples).
+"""kinematic_estimator.offline.evaluate and .plot on small synthesised bags (2 s at 100 Hz: 200 samples).
 
 The evaluate tests build "estimates" whose errors are known exactly (copies of the ground truth,
 optionally edited), so every number the evaluation reports can be checked, not just bounded.
@@ -17,15 +17,16 @@ import numpy as np
 import pytest
 
 from kinematic_estimator.core.config import default_values, estimator_config
+from kinematic_estimator.interface import CONFIGURATION_TOPIC, GROUND_TRUTH_TOPICS, PASSIVE_JOINT_TOPIC, absolute
+from kinematic_estimator.offline.estimate import estimate_bag
+from kinematic_estimator.offline.evaluate import QUANTITIES, EvaluationError, evaluate_bag, format_table
+from kinematic_estimator.offline.synth import Scenario, write_bag
 from msg_tools.bag import BagReader, BagWriter
 from msg_tools.errors import BagError
-from msg_tools.estimate import estimate_bag
-from msg_tools.evaluate import QUANTITIES, EvaluationError, evaluate_bag, format_table
-from msg_tools.synth import GROUND_TRUTH_TOPICS, Scenario, write_bag
 
 SAMPLES = 200
 CONFIG = estimator_config(default_values())
-ESTIMATE_TOPICS = ("/object/configuration", "/object/passive_joint")
+ESTIMATE_TOPICS = (absolute(CONFIGURATION_TOPIC), absolute(PASSIVE_JOINT_TOPIC))
 Edit = Callable[[int, Any], Any | None]  # (sample index, message) -> edited message, or None to drop it
 
 
@@ -222,7 +223,7 @@ def test_table_and_dict(estimated_bag: Path) -> None:
     assert rows["q3'"][1] == "rad/s" and rows["p3y"][1] == "m"
     data = json.loads(json.dumps(evaluation.as_dict()))
     assert data["errors"]["l1''"]["rms"] == l1.rms and data["errors"]["theta2"]["unit"] == "rad"
-    assert data["counts"]["/object/configuration"]["skipped"] == 25
+    assert data["counts"][ESTIMATE_TOPICS[0]]["skipped"] == 25
     assert data["skipped_span_s"] == [1.0, 1.25]
 
 
@@ -268,7 +269,7 @@ def png_size(path: Path) -> tuple[int, int]:
 
 
 def test_plot_bag_writes_fig4_png(estimated_bag: Path, params_file: Path, tmp_path: Path) -> None:
-    from msg_tools.plot import plot_bag
+    from kinematic_estimator.offline.plot import plot_bag
 
     path = plot_bag(estimated_bag, tmp_path / "fig4.png", params=params_file)
     assert path == tmp_path / "fig4.png"
@@ -285,7 +286,7 @@ def test_cli_plot_with_the_default_parameter_file(estimated_bag: Path, tmp_path:
 def test_acceleration_figure_panels_hold_the_bag_data(estimated_bag: Path, params_file: Path) -> None:
     from matplotlib.patches import Circle
 
-    from msg_tools.plot import build_figure
+    from kinematic_estimator.offline.plot import build_figure
 
     fig = build_figure(estimated_bag, params=params_file)
     axes = fig.axes[:4]
@@ -311,7 +312,7 @@ def test_acceleration_figure_panels_hold_the_bag_data(estimated_bag: Path, param
 
 @pytest.mark.parametrize(("kind", "order"), [("velocity", "velocities"), ("position", "positions")])
 def test_velocity_and_position_kinds(estimated_bag: Path, params_file: Path, kind: str, order: str) -> None:
-    from msg_tools.plot import build_figure
+    from kinematic_estimator.offline.plot import build_figure
 
     fig = build_figure(estimated_bag, kind=kind, params=params_file)
     axes = fig.axes[:4]
@@ -323,7 +324,7 @@ def test_velocity_and_position_kinds(estimated_bag: Path, params_file: Path, kin
 
 
 def test_plot_without_estimator_topics_is_a_clear_error(synth_bag: Path, params_file: Path, tmp_path: Path) -> None:
-    from msg_tools.plot import PlotError, build_figure, plot_bag
+    from kinematic_estimator.offline.plot import PlotError, build_figure, plot_bag
 
     with pytest.raises(PlotError, match="no estimator outputs") as error:
         plot_bag(synth_bag, tmp_path / "x.png", params=params_file)

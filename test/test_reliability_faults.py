@@ -34,12 +34,17 @@ from test_reliability_support import (
 from trajectory_msgs.msg import JointTrajectory
 
 from kinematic_estimator.conversions import stamp_to_ns
-from msg_tools.synth import Scenario, write_bag
-from ros_harness import ROOT, Probe, node_env, ros_args, start_node, stop_process
+from kinematic_estimator.interface import CONFIGURATION_TOPIC, absolute
+from kinematic_estimator.offline.synth import Scenario, tactile_topics, write_bag
+from msg_tools.processes import stop_process
+from msg_tools.replay_node import NODE_NAME as REPLAY_NODE
+from msg_tools.replay_node import PAUSE_SERVICE, RESUME_SERVICE
+from ros_harness import ROOT, Probe, node_env, ros_args, start_node
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow, pytest.mark.usefixtures("ros_context")]
 
-TACTILE_TOPICS = "[/tactile/right/contact_angle,/tactile/left/contact_angle]"
+TACTILE_TOPICS = "[" + ",".join(tactile_topics("angle")) + "]"  # replay_node topics:=[...]
+CONFIGURATION = absolute(CONFIGURATION_TOPIC)
 WARMUP_SAMPLES = 20  # filter.warmup_s 0.2 s at 100 Hz
 
 
@@ -113,11 +118,11 @@ def test_estimator_started_after_a_looping_replay_resets_at_every_jump(probe: Pr
 @contextlib.contextmanager
 def paused(probe: Probe) -> Iterator[None]:
     """Hold the running replay for the block (ours hears a new estimator before it gets any input)."""
-    assert probe.call(Trigger, "/replay_node/pause", Trigger.Request()).success
+    assert probe.call(Trigger, absolute(PAUSE_SERVICE, node=REPLAY_NODE), Trigger.Request()).success
     try:
         yield
     finally:
-        assert probe.call(Trigger, "/replay_node/resume", Trigger.Request()).success
+        assert probe.call(Trigger, absolute(RESUME_SERVICE, node=REPLAY_NODE), Trigger.Request()).success
 
 
 def test_killed_replay_and_killed_estimator_are_restarted_and_recover_clean(probe: Probe, tmp_path: Path) -> None:
@@ -241,7 +246,7 @@ def slow(msg):
     time.sleep(0.02)  # 50 messages/s against 1000/s
 # reliable, keep-all: it wants every message, so DDS cannot acknowledge for it what it has not read
 keep_all = QoSProfile(depth=1, history=HistoryPolicy.KEEP_ALL)
-node.create_subscription(JointTrajectory, "/object/configuration", slow, keep_all)
+node.create_subscription(JointTrajectory, sys.argv[1], slow, keep_all)
 stop = []
 signal.signal(signal.SIGINT, lambda *_: stop.append(1))
 while not stop:
@@ -256,11 +261,11 @@ def test_slow_reliable_consumer_neither_grows_memory_nor_starves_others(probe: P
     params = {"diagnostics_period_s": 0.5, "publish_markers": False}
     with start_node(ESTIMATOR, ros_args(params), tmp_path / "estimator.log") as estimator:
         slow = subprocess.Popen(
-            [sys.executable, "-c", _SLOW_CONSUMER], env=node_env(), stdout=subprocess.PIPE, text=True
+            [sys.executable, "-c", _SLOW_CONSUMER, CONFIGURATION], env=node_env(), stdout=subprocess.PIPE, text=True
         )
         try:
             est = Estimator(probe)
-            assert probe.spin_until(lambda: probe.node.count_subscribers("/object/configuration") >= 2, 15.0)
+            assert probe.spin_until(lambda: probe.node.count_subscribers(CONFIGURATION) >= 2, 15.0)
             probe.spin_for(0.5)
             rss, start = [], time.monotonic()
             for i, stamp in enumerate(traj.stamps_ns.tolist()):

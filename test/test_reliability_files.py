@@ -33,14 +33,15 @@ from std_msgs.msg import Header, String
 from test_reliability_support import CONFIG, REPLAY, run_module
 
 from kinematic_estimator.conversions import ns_to_stamp
+from kinematic_estimator.offline.synth import Scenario, tactile_topics, write_bag
 from msg_tools import cli
 from msg_tools.bag import BagReader, BagWriter, RawMessage
 from msg_tools.errors import BagCorruptError, BagError, BagMetadataError, BagWarning, MessageDecodeError
-from msg_tools.synth import Scenario, write_bag
 from msg_tools.typesupport import message_definition
 from ros_harness import ROOT, node_env
 
 MAGIC = b"\x89MCAP0\r\n"
+TACTILE_RIGHT = tactile_topics("angle")[0]  # the estimator's right tactile input, as a bag names it
 OP_CHUNK, OP_DATA_END = 0x06, 0x0F
 
 
@@ -170,7 +171,7 @@ def crc_free_joint_states() -> tuple[bytes, list[tuple[int, int]]]:
         writer.start(profile="ros2", library="test")
         definition = message_definition("sensor_msgs/msg/JointState").encode()
         schema = writer.register_schema("sensor_msgs/msg/JointState", "ros2msg", definition)
-        channel = writer.register_channel("/tactile/right/contact_angle", "cdr", schema)
+        channel = writer.register_channel(TACTILE_RIGHT, "cdr", schema)
         payloads = []
         for i in range(30):
             msg = JointState(header=Header(stamp=ns_to_stamp(10**9 + i)), name=["theta1"], position=[0.1 * i])
@@ -220,13 +221,13 @@ def test_garbage_payloads_in_an_intact_bag_give_message_decode_errors(
 ) -> None:
     bag = tmp_path_factory.mktemp("garbage") / "bag"
     with BagWriter(bag) as writer:
-        writer.add_topic("/tactile/right/contact_angle", "sensor_msgs/msg/JointState")
-        writer.write_raw("/tactile/right/contact_angle", payload, 1000)
+        writer.add_topic(TACTILE_RIGHT, "sensor_msgs/msg/JointState")
+        writer.write_raw(TACTILE_RIGHT, payload, 1000)
     with BagReader(bag) as reader:
         try:
             decoded = list(reader.decoded())
         except MessageDecodeError as exc:
-            assert "/tactile/right/contact_angle" in str(exc) and "\n" not in str(exc)
+            assert TACTILE_RIGHT in str(exc) and "\n" not in str(exc)
         else:
             assert len(decoded) == 1 and isinstance(decoded[0][1], JointState)
 
@@ -299,9 +300,9 @@ def test_metadata_that_disagrees_with_the_files_warns_and_the_data_wins(tmp_path
         messages = list(reader.messages())
     texts = [str(w.message) for w in caught]
     assert any("'/ghost' has message_count 5, the data files hold 0" in t for t in texts)
-    assert any("does not list topic '/tactile/right/contact_angle'" in t for t in texts)
+    assert any(f"does not list topic '{TACTILE_RIGHT}'" in t for t in texts)
     assert any("starting_time/duration" in t for t in texts)
-    assert info.topic("/ghost").message_count == 0 and info.topic("/tactile/right/contact_angle").message_count == 20
+    assert info.topic("/ghost").message_count == 0 and info.topic(TACTILE_RIGHT).message_count == 20
     assert len(messages) == info.message_count == 80
 
 
@@ -378,9 +379,9 @@ def damaged(kind: str, tmp_path: Path) -> tuple[Path, str]:
     if kind == "garbage_cdr":
         bag = tmp_path / "garbage"
         with BagWriter(bag) as writer:
-            writer.add_topic("/tactile/right/contact_angle", "sensor_msgs/msg/JointState")
-            writer.write_raw("/tactile/right/contact_angle", b"\x00\x01\x00\x00garbage", 1000)
-        return bag, "/tactile/right/contact_angle"
+            writer.add_topic(TACTILE_RIGHT, "sensor_msgs/msg/JointState")
+            writer.write_raw(TACTILE_RIGHT, b"\x00\x01\x00\x00garbage", 1000)
+        return bag, TACTILE_RIGHT
     raise AssertionError(kind)
 
 

@@ -37,6 +37,7 @@ from test_reliability_support import (
 from kinematic_estimator.conversions import ns_to_stamp
 from kinematic_estimator.core.config import ParameterFileError, default_values, load_parameter_file
 from kinematic_estimator.core.pipeline import EstimatorPipeline, Side
+from kinematic_estimator.interface import NODE_NAME, absolute
 from ros_harness import ROOT, Probe, ros_args, start_node
 
 NEGATIVE_GEOMETRY = (-3.0, -2.25)  # both contacts under the arms: l2 < 0, an impossible hold
@@ -79,7 +80,7 @@ def params_file(path: Path, values: dict[str, Any]) -> Path:
         for parent in parents:
             node = node.setdefault(parent, {})
         node[leaf] = value
-    path.write_text(yaml.safe_dump({"estimator_node": {"ros__parameters": tree}}))
+    path.write_text(yaml.safe_dump({NODE_NAME: {"ros__parameters": tree}}))
     return path
 
 
@@ -206,7 +207,7 @@ def test_every_parameter_of_the_config_file_has_a_bad_value_here() -> None:
             out |= names(value, f"{prefix}{key}.") if isinstance(value, dict) else {f"{prefix}{key}"}
         return out
 
-    assert names(document["estimator_node"]["ros__parameters"]) == set(BAD_VALUES) == set(default_values())
+    assert names(document[NODE_NAME]["ros__parameters"]) == set(BAD_VALUES) == set(default_values())
 
 
 @pytest.mark.parametrize("name", sorted(BAD_VALUES))
@@ -287,7 +288,7 @@ def test_bad_values_at_run_time_are_refused_and_the_old_ones_kept(probe: Probe, 
             request = SetParameters.Request(
                 parameters=[ParameterMsg(name=name, value=_parameter_value(BAD_VALUES[name]))]
             )
-            result = probe.call(SetParameters, "/estimator_node/set_parameters", request).results[0]
+            result = probe.call(SetParameters, absolute("~/set_parameters"), request).results[0]
             assert not result.successful, name
             assert name in result.reason or result.reason.startswith("Wrong parameter type"), result.reason
         assert [_value_of(v) for v in _get(probe, names)] == before
@@ -304,4 +305,4 @@ def test_bad_values_at_run_time_are_refused_and_the_old_ones_kept(probe: Probe, 
 
 
 def _get(probe: Probe, names: list[str]) -> list[ParameterValue]:
-    return probe.call(GetParameters, "/estimator_node/get_parameters", GetParameters.Request(names=names)).values
+    return probe.call(GetParameters, absolute("~/get_parameters"), GetParameters.Request(names=names)).values

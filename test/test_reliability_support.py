@@ -24,7 +24,8 @@ from trajectory_msgs.msg import JointTrajectory
 from bench.soak import rss_kib
 from kinematic_estimator.conversions import ns_to_stamp, stamp_to_ns
 from kinematic_estimator.core.config import default_values, estimator_config
-from msg_tools.synth import Scenario, Trajectory, trajectory
+from kinematic_estimator.interface import CONFIGURATION_TOPIC, DIAGNOSTICS_TOPIC, absolute
+from kinematic_estimator.offline.synth import Scenario, Trajectory, tactile_topics, trajectory
 from ros_harness import ROOT, Probe, node_env
 
 __all__ = [
@@ -41,12 +42,12 @@ __all__ = [
 ]
 
 ESTIMATOR = "kinematic_estimator.estimator_node"
-REPLAY = "kinematic_estimator.replay_node"
+REPLAY = "msg_tools.replay_node"
 CONFIG = estimator_config(default_values())
 
 
 def synthetic(duration_s: float, rate_hz: float = 100.0, **changes: Any) -> Trajectory:
-    """The default scenario's exact, noise-free trajectory (closed form, see msg_tools.synth)."""
+    """The default scenario's exact, noise-free trajectory (closed form, see kinematic_estimator.offline.synth)."""
     scenario = Scenario(**({"duration_s": duration_s, "rate_hz": rate_hz, "noise_rad": 0.0} | changes))
     return trajectory(scenario, CONFIG.geometry.left_arm_offset_m)
 
@@ -82,12 +83,12 @@ class Estimator:
     def __init__(self, probe: Probe, mode: str = "angle", publish: bool = True) -> None:
         self.probe = probe
         self.mode = mode
-        self.configs: list[JointTrajectory] = probe.subscribe(JointTrajectory, "/object/configuration")
-        self.diagnostics: list[DiagnosticArray] = probe.subscribe(DiagnosticArray, "/diagnostics")
+        self.configs: list[JointTrajectory] = probe.subscribe(JointTrajectory, absolute(CONFIGURATION_TOPIC))
+        self.diagnostics: list[DiagnosticArray] = probe.subscribe(DiagnosticArray, DIAGNOSTICS_TOPIC)
         self.pubs: list[Any] = []
         if publish:
-            msg_type, suffix = (JointState, "contact_angle") if mode == "angle" else (PointStamped, "contact_point")
-            self.pubs = [probe.publisher(msg_type, f"/tactile/{side}/{suffix}") for side in ("right", "left")]
+            msg_type = JointState if mode == "angle" else PointStamped
+            self.pubs = [probe.publisher(msg_type, topic) for topic in tactile_topics(mode)]
             probe.wait_matched(self.pubs)
         self.hear_new_node()
 

@@ -27,14 +27,16 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
-from kinematic_estimator.conversions import stamp_to_ns
+from kinematic_estimator.interface import absolute
 from msg_tools.bag import BagReader, BagWriter, RawMessage
 from msg_tools.errors import BagCorruptError
+from msg_tools.replay_node import CLOCK_TOPIC, NODE_NAME, PAUSE_SERVICE, RESUME_SERVICE
+from msg_tools.stamps import stamp_to_ns
 from ros_harness import ROOT, Probe, node_env, ros_args, start_node
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow, pytest.mark.usefixtures("ros_context")]
 
-NODE = "kinematic_estimator.replay_node"
+NODE = "msg_tools.replay_node"
 FIXTURES = ROOT / "test" / "fixtures" / "rosbag2"
 TALKER = FIXTURES / "talker"
 TIMING_MEDIAN_TOLERANCE_S = 0.005
@@ -180,7 +182,7 @@ def test_remap_publishes_on_the_new_name(probe: Probe, tmp_path: Path) -> None:
 
 
 def test_publish_clock_ticks_monotonically_inside_the_bag_time_range(probe: Probe, tmp_path: Path) -> None:
-    clock, topic = Arrivals(probe, Clock, "/clock"), Arrivals(probe, String, "/topic")
+    clock, topic = Arrivals(probe, Clock, CLOCK_TOPIC), Arrivals(probe, String, "/topic")
     code, log = replay(probe, tmp_path, TALKER, rate=4.0, topics="[/topic]", publish_clock=True, clock_rate_hz=50.0)
     assert code == 0, log
     assert len(topic.data) == 10
@@ -198,13 +200,13 @@ def test_pause_holds_the_messages_and_resume_releases_the_rest(probe: Probe, tmp
     args = ros_args({"bag": str(TALKER), "wait_for_subscribers": 1, "rate": 2.0})  # a message every 0.25 s
     with start_node(NODE, args, tmp_path / "replay.log") as process:
         assert probe.spin_until(lambda: len(topic.data) >= 3, 20.0), "replay did not start"
-        assert probe.call(Trigger, "/replay_node/pause", Trigger.Request()).success
+        assert probe.call(Trigger, absolute(PAUSE_SERVICE, node=NODE_NAME), Trigger.Request()).success
         probe.spin_for(0.2)  # a message already on its way may still land
         held = len(topic.data)
         probe.spin_for(1.5)  # six messages' worth of time
         assert len(topic.data) == held < 10
         assert process.poll() is None
-        assert probe.call(Trigger, "/replay_node/resume", Trigger.Request()).success
+        assert probe.call(Trigger, absolute(RESUME_SERVICE, node=NODE_NAME), Trigger.Request()).success
         assert probe.spin_until(lambda: process.poll() is not None, 15.0)
         probe.spin_for(0.3)
     assert process.returncode == 0

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -257,7 +257,8 @@ def _flatten(mapping: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
 
 @dataclass(frozen=True)
 class EstimatorConfig:
-    """Everything the estimation pipeline needs, typed and validated."""
+    """Everything the estimator needs, typed and validated: the pipeline's settings, and how its
+    inputs are read and its outputs made (``input_mode``, ``base_frame_id``, ``publish_markers``)."""
 
     geometry: ArmGeometry
     filter: FilterConfig
@@ -270,7 +271,9 @@ class EstimatorConfig:
     time_jump_threshold_ns: int = 500_000_000
     offset_source: str = "auto"
     stale_timeout_ns: int = 500_000_000
-    extra: dict[str, Any] = field(default_factory=dict)
+    input_mode: str = "angle"
+    base_frame_id: str = "base"
+    publish_markers: bool = True
 
 
 def estimator_config(values: Mapping[str, Any]) -> EstimatorConfig:
@@ -313,5 +316,7 @@ def estimator_config(values: Mapping[str, Any]) -> EstimatorConfig:
         time_jump_threshold_ns=round(full["time_jump_threshold_s"] * 1e9),
         offset_source=full["left_arm_offset_source"],
         stale_timeout_ns=round(full["stale_timeout_s"] * 1e9),
-        extra={k: full[k] for k in ("input_mode", "base_frame_id", "stale_timeout_s", "publish_markers")},
+        input_mode=full["input_mode"],
+        base_frame_id=full["base_frame_id"],
+        publish_markers=full["publish_markers"],
     )

@@ -16,6 +16,10 @@ Frames and conventions (the paper's Fig. 3):
 
 The functions here never raise on bad numbers: singular geometry and non-finite input give NaN,
 and :func:`validity_flags` says why, per sample (see :class:`Validity`).
+
+Why one module of some 530 lines: the batch form (:func:`solve`, numpy) and the one-sample form
+(:func:`solve_one`, plain floats: the node's fast path) of the same equations stand side by side,
+as pytransform3d keeps them, so that neither changes without the other (a test holds them equal).
 """
 
 from __future__ import annotations
@@ -351,6 +355,10 @@ class KinematicsSolution:
     q3: FloatArray
     flags: NDArray[np.int64]
     singularity_margin: FloatArray
+
+    def row(self, index: int) -> KinematicsSolution:
+        """Sample ``index`` of a batch solution, as a one-sample solution (views into this one)."""
+        return KinematicsSolution(**{k: v[index] for k, v in vars(self).items()})
 
 
 def solve(

@@ -284,7 +284,7 @@ class EstimatorPipeline:
         )
         if self._reference is None:
             solution = self._take_reference(sample.theta[None], _batch_of_one(solution))
-            solution = _row(solution, 0)
+            solution = solution.row(0)
         self._count_one(int(solution.flags))
         return [_frozen(ObjectEstimate, sample=sample, solution=solution)]
 
@@ -468,10 +468,6 @@ def _rows(solution: kinematics.KinematicsSolution) -> list[kinematics.Kinematics
     columns = [list(v) for v in vars(solution).values()]
     solution_type = kinematics.KinematicsSolution
     return [_frozen(solution_type, zip(names, row, strict=True)) for row in zip(*columns, strict=True)]
-
-
-def _row(solution: kinematics.KinematicsSolution, index: int) -> kinematics.KinematicsSolution:
-    return kinematics.KinematicsSolution(**{k: v[index] for k, v in vars(solution).items()})
 
 
 def _batch_of_one(solution: kinematics.KinematicsSolution) -> kinematics.KinematicsSolution:

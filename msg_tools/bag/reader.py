@@ -11,6 +11,7 @@ order; a damaged file stops, the others go on, and its error comes at the end.
 
 from __future__ import annotations
 
+import contextlib
 import heapq
 import os
 import re
@@ -18,8 +19,7 @@ import warnings
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from types import TracebackType
-from typing import Any, Self
+from typing import Any
 
 from msg_tools.bag.mcap_file import McapFile
 from msg_tools.bag.metadata import BagInfo, Metadata, TopicInfo, read_metadata
@@ -71,7 +71,7 @@ def decode_message(raw: RawMessage, msg_class: type, where: object = "") -> Any:
         ) from None
 
 
-class BagReader:
+class BagReader(contextlib.AbstractContextManager):
     """Read a rosbag2 MCAP bag (directory or bare ``.mcap``) as a context manager.
 
     Args:
@@ -103,14 +103,7 @@ class BagReader:
         if self._topics is not None and (missing := self._topics - {t.name for t in self._info.topics}):
             warnings.warn(f"{self._path}: no such topics in the bag: {sorted(missing)}", BagWarning, stacklevel=2)
 
-    # -- context manager -------------------------------------------------------------------
-
-    def __enter__(self) -> Self:
-        return self
-
-    def __exit__(
-        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
-    ) -> None:
+    def __exit__(self, *exc_info: object) -> None:
         self.close()
 
     def close(self) -> None:

@@ -28,7 +28,7 @@ import struct
 import zlib
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 from mcap.opcode import Opcode
 
@@ -174,18 +174,18 @@ class Cursor:
         return sub
 
     def string_map(self) -> dict[str, str]:
-        sub, out = self.sub(), {}
-        while sub.pos < sub.end:
-            key = sub.string()
-            out[key] = sub.string()
-        return out
+        """A ``map<string, string>`` (channel metadata)."""
+        return self._map(Cursor.string, Cursor.string)
 
     def id_map(self) -> dict[int, int]:
         """A ``map<uint16, uint64>`` (channel id -> count or offset)."""
+        return self._map(Cursor.u16, Cursor.u64)
+
+    def _map(self, key: Callable[[Cursor], Any], value: Callable[[Cursor], Any]) -> dict[Any, Any]:
         sub, out = self.sub(), {}
         while sub.pos < sub.end:
-            key = sub.u16()
-            out[key] = sub.u64()
+            item = key(sub)
+            out[item] = value(sub)
         return out
 
 

@@ -11,14 +11,14 @@ progress, and the reader's scan recovers the rest. ``metadata.yaml`` is also wri
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import io
 import os
 import shutil
 from dataclasses import dataclass
 from pathlib import Path
-from types import TracebackType
-from typing import Any, Self
+from typing import Any
 
 import yaml
 from mcap.exceptions import UnsupportedCompressionError
@@ -60,7 +60,7 @@ def _check_time(name: str, value: Any) -> int:
     return value
 
 
-class BagWriter:
+class BagWriter(contextlib.AbstractContextManager):
     """Write a rosbag2 bag directory ``path/`` holding ``path/<name>_0.mcap`` and ``metadata.yaml``.
 
     Args:
@@ -122,14 +122,7 @@ class BagWriter:
             shutil.rmtree(path)
         path.mkdir(parents=True)
 
-    # -- context manager -------------------------------------------------------------------
-
-    def __enter__(self) -> Self:
-        return self
-
-    def __exit__(
-        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
-    ) -> None:
+    def __exit__(self, *exc_info: object) -> None:
         self.close()
 
     # -- writing ---------------------------------------------------------------------------

@@ -35,10 +35,19 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import Circle
 from numpy.typing import NDArray
 
-from kinematic_estimator.conversions import JOINT_NAMES, stamp_to_ns
+from kinematic_estimator.core.config import load_parameter_file
+from kinematic_estimator.interface import JOINT_NAMES
+from kinematic_estimator.offline.evaluate import (
+    ESTIMATE_PREFIX,
+    TRUTH_PREFIX,
+    configuration_sample,
+    kind_topics,
+    passive_joint_sample,
+)
+from kinematic_estimator.share import config_file
 from msg_tools.bag import BagReader, BagWarning
 from msg_tools.errors import BagError
-from msg_tools.evaluate import configuration_sample, passive_joint_sample
+from msg_tools.stamps import stamp_to_ns
 
 __all__ = [
     "DPI",
@@ -91,11 +100,9 @@ def load_geometry(params: str | os.PathLike[str] | None = None) -> Geometry:
 
     Raises:
         ParameterFileError: an unreadable or invalid file.
+        FileNotFoundError: no ``params`` given, and the package's own file is not found.
     """
-    from kinematic_estimator.core.config import load_parameter_file
-    from msg_tools.cli import _default_config_file
-
-    path = Path(params) if params is not None else _default_config_file("estimator.yaml")
+    path = Path(params) if params is not None else config_file("estimator.yaml")
     values = load_parameter_file(path)
     return Geometry(
         arm_radius_m=values["arm_radius"],
@@ -155,11 +162,12 @@ class _BagData:
 
 def _read(bag: str | os.PathLike[str], estimate_prefix: str, truth_prefix: str) -> _BagData:
     """Stream the four topics of ``bag`` into tracks; raises PlotError without estimator outputs."""
+    estimate, truth = kind_topics(estimate_prefix), kind_topics(truth_prefix)
     routes = {
-        f"{estimate_prefix.rstrip('/')}/configuration": ("configuration", configuration_sample),
-        f"{estimate_prefix.rstrip('/')}/passive_joint": ("passive_joint", passive_joint_sample),
-        f"{truth_prefix.rstrip('/')}/configuration": ("truth_configuration", configuration_sample),
-        f"{truth_prefix.rstrip('/')}/passive_joint": ("truth_passive_joint", passive_joint_sample),
+        estimate["configuration"]: ("configuration", configuration_sample),
+        estimate["passive_joint"]: ("passive_joint", passive_joint_sample),
+        truth["configuration"]: ("truth_configuration", configuration_sample),
+        truth["passive_joint"]: ("truth_passive_joint", passive_joint_sample),
     }
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", BagWarning)  # the streaming reader below reports the bag's problems
@@ -329,8 +337,8 @@ def build_figure(
     bag: str | os.PathLike[str],
     kind: str = "acceleration",
     params: str | os.PathLike[str] | None = None,
-    estimate_prefix: str = "/object",
-    truth_prefix: str = "/ground_truth",
+    estimate_prefix: str = ESTIMATE_PREFIX,
+    truth_prefix: str = TRUTH_PREFIX,
 ) -> Figure:
     """The Fig. 4 figure of ``bag`` (axes in order (a), (b), (c), (d), then (d)'s colour bar).
 

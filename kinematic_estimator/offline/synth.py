@@ -8,6 +8,8 @@ noise (optional, seeded, Gaussian) goes on the published angles only. Optionally
 moves (a sinusoidal offset), exercising eqs. 15 and 18's relative-motion terms.
 
 A scenario is a mapping (``config/scenario.yaml``), validated by :func:`scenario_from_mapping`.
+The bag's topics are the estimator's inputs (:mod:`kinematic_estimator.interface`), as absolute
+names, and :data:`~kinematic_estimator.interface.GROUND_TRUTH_TOPICS`.
 """
 
 from __future__ import annotations
@@ -28,26 +30,41 @@ from std_msgs.msg import Header
 from kinematic_estimator import conversions
 from kinematic_estimator.core import kinematics
 from kinematic_estimator.core.config import EstimatorConfig
+from kinematic_estimator.interface import (
+    CONFIGURATION_TYPE,
+    GROUND_TRUTH_TOPICS,
+    INPUT_MODES,
+    JOINT_NAMES,
+    LEFT_OFFSET_TOPIC,
+    LEFT_OFFSET_TYPE,
+    PASSIVE_JOINT_TYPE,
+    TACTILE_TOPICS,
+    TACTILE_TYPES,
+    absolute,
+)
 from msg_tools.bag import BagWriter
 
 __all__ = [
-    "GROUND_TRUTH_TOPICS",
-    "TACTILE_TOPICS",
+    "ARM_FRAMES",
     "Scenario",
     "SineTerm",
     "Trajectory",
+    "ground_truth",
     "load_scenario",
     "scenario_from_mapping",
+    "tactile_topics",
     "trajectory",
     "write_bag",
 ]
 
-TACTILE_TOPICS = {
-    "angle": ("/tactile/right/contact_angle", "/tactile/left/contact_angle"),
-    "point": ("/tactile/right/contact_point", "/tactile/left/contact_point"),
-}
-OFFSET_TOPIC = "/arms/left_offset"
-GROUND_TRUTH_TOPICS = ("/ground_truth/configuration", "/ground_truth/passive_joint")
+#: frame_id of the tactile messages (right, left): each sensor reports in its arm's frame.
+ARM_FRAMES = ("right_arm", "left_arm")
+
+
+def tactile_topics(input_mode: str, namespace: str = "") -> tuple[str, str]:
+    """The absolute names (right, left) of the estimator's tactile inputs in ``input_mode``."""
+    right, left = TACTILE_TOPICS[input_mode]
+    return absolute(right, namespace), absolute(left, namespace)
 
 
 @dataclass(frozen=True)
@@ -84,8 +101,8 @@ class Scenario:
             raise ValueError("noise_rad and jitter_s must be >= 0")
         if self.jitter_s * 2 >= 1.0 / self.rate_hz:
             raise ValueError("jitter_s must be below half the sample period, or stamps could reorder")
-        if self.input_mode not in TACTILE_TOPICS:
-            raise ValueError(f"input_mode must be one of {', '.join(TACTILE_TOPICS)}")
+        if self.input_mode not in INPUT_MODES:
+            raise ValueError(f"input_mode must be one of {', '.join(INPUT_MODES)}")
 
     @property
     def moving_arms(self) -> bool:
@@ -172,16 +189,17 @@ def ground_truth(traj: Trajectory, config: EstimatorConfig) -> kinematics.Kinema
 def _tactile_messages(scenario: Scenario, traj: Trajectory, index: int, arm_radius_m: float) -> Iterator[tuple]:
     """(topic, message, stamp_ns) of both sensors for sample ``index``, in stamp order."""
     out = []
+    topics = tactile_topics(scenario.input_mode)
     for side in range(2):
         stamp_ns = int(traj.measured_stamps_ns[index, side])
-        header = Header(stamp=conversions.ns_to_stamp(stamp_ns), frame_id=("right_arm", "left_arm")[side])
+        header = Header(stamp=conversions.ns_to_stamp(stamp_ns), frame_id=ARM_FRAMES[side])
         angle = float(traj.measured[index, side])
         if scenario.input_mode == "angle":
-            msg = JointState(header=header, name=[("theta1", "theta2")[side]], position=[angle])
+            msg = JointState(header=header, name=[JOINT_NAMES[side]], position=[angle])
         else:
             point = Point(x=arm_radius_m * math.cos(angle), y=arm_radius_m * math.sin(angle))
             msg = PointStamped(header=header, point=point)
-        out.append((TACTILE_TOPICS[scenario.input_mode][side], msg, stamp_ns))
+        out.append((topics[side], msg, stamp_ns))
     return iter(sorted(out, key=lambda item: item[2]))
 
 
@@ -193,35 +211,29 @@ def write_bag(path: str | Path, scenario: Scenario, config: EstimatorConfig, ove
     """
     traj = trajectory(scenario, config.geometry.left_arm_offset_m)
     truth = ground_truth(traj, config)
-    frame = config.extra.get("base_frame_id", "base")
+    frame = config.base_frame_id
+    offset_topic = absolute(LEFT_OFFSET_TOPIC)
     with BagWriter(path, overwrite=overwrite) as writer:
-        for topic in TACTILE_TOPICS[scenario.input_mode]:
-            writer.add_topic(
-                topic,
-                "sensor_msgs/msg/JointState" if scenario.input_mode == "angle" else "geometry_msgs/msg/PointStamped",
-            )
+        for topic in tactile_topics(scenario.input_mode):
+            writer.add_topic(topic, TACTILE_TYPES[scenario.input_mode])
         if scenario.moving_arms:
-            writer.add_topic(OFFSET_TOPIC, "geometry_msgs/msg/PointStamped")
-        writer.add_topic(GROUND_TRUTH_TOPICS[0], "trajectory_msgs/msg/JointTrajectory")
-        writer.add_topic(GROUND_TRUTH_TOPICS[1], "trajectory_msgs/msg/MultiDOFJointTrajectory")
+            writer.add_topic(offset_topic, LEFT_OFFSET_TYPE)
+        writer.add_topic(GROUND_TRUTH_TOPICS[0], CONFIGURATION_TYPE)
+        writer.add_topic(GROUND_TRUTH_TOPICS[1], PASSIVE_JOINT_TYPE)
         for i, stamp_ns in enumerate(traj.stamps_ns.tolist()):
             if scenario.moving_arms:
                 offset = PointStamped(
                     header=Header(stamp=conversions.ns_to_stamp(stamp_ns), frame_id=frame),
                     point=Point(x=float(traj.offset[i, 0]), y=float(traj.offset[i, 1])),
                 )
-                writer.write(OFFSET_TOPIC, offset, stamp_ns)
+                writer.write(offset_topic, offset, stamp_ns)
             for topic, msg, sensor_stamp_ns in _tactile_messages(scenario, traj, i, config.geometry.arm_radius_m):
                 writer.write(topic, msg, sensor_stamp_ns)
-            row = _solution_row(truth, i)
+            row = truth.row(i)
             args = (stamp_ns, frame, traj.theta[i], traj.theta_rate[i], traj.theta_accel[i], row)
             writer.write(GROUND_TRUTH_TOPICS[0], conversions.configuration_message(*args), stamp_ns)
             writer.write(GROUND_TRUTH_TOPICS[1], conversions.passive_joint_message(*args), stamp_ns)
     return len(traj.stamps_ns)
-
-
-def _solution_row(solution: kinematics.KinematicsSolution, index: int) -> kinematics.KinematicsSolution:
-    return kinematics.KinematicsSolution(**{k: v[index] for k, v in vars(solution).items()})
 
 
 def scenario_from_mapping(values: Mapping[str, Any]) -> Scenario:

@@ -1,4 +1,4 @@
-"""The main job, end to end: ``scripts/demo`` (``python -m msg_tools.demo``).
+"""The main job, end to end: ``scripts/demo`` (``python -m kinematic_estimator.offline.demo``).
 
 1. ``msg_tools synth`` writes the paper's scenario (section 5.4) as a bag, with seeded noise;
 2. ``estimator_node`` (use_sim_time), ``msg_tools record`` and then ``replay_node`` (publishing
@@ -9,36 +9,61 @@
    this run; ``msg_tools plot`` draws Fig. 4 from it.
 
 Every child process is stopped on success, failure and Ctrl-C. Exit status 0 when every check
-passed, 1 otherwise.
+passed, 1 otherwise. The parameter and scenario files are the package's own
+(:func:`~kinematic_estimator.share.config_file`), so the demo runs from a checkout and installed.
 """
 
 from __future__ import annotations
 
 import argparse
-import contextlib
 import os
 import shutil
-import signal
-import subprocess
 import sys
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from kinematic_estimator.conversions import stamp_to_ns
+import kinematic_estimator
+import msg_tools
+from kinematic_estimator.core.config import estimator_config, load_parameter_file
+from kinematic_estimator.interface import (
+    CONFIGURATION_TOPIC,
+    DIAGNOSTICS_TOPIC,
+    GROUND_TRUTH_TOPICS,
+    OUTPUT_TYPES,
+    absolute,
+)
+from kinematic_estimator.offline.evaluate import Evaluation, evaluate_bag
+from kinematic_estimator.offline.resume_replay import resume_when_ready
+from kinematic_estimator.offline.synth import load_scenario, tactile_topics, write_bag
+from kinematic_estimator.share import config_file
 from msg_tools.bag import BagReader
-from msg_tools.evaluate import Evaluation, evaluate_bag
+from msg_tools.processes import ProcessGroup, ros_env
+from msg_tools.stamps import stamp_to_ns
 
-__all__ = ["DemoSummary", "main"]
+__all__ = [
+    "ERROR_BOUNDS",
+    "OUTPUTS",
+    "RECORDED",
+    "TACTILE",
+    "DemoSummary",
+    "child_env",
+    "estimator_args",
+    "main",
+    "replay_args",
+    "run_pipeline",
+    "synthesise",
+]
 
-ROOT = Path(__file__).resolve().parents[1]
-CONFIG = ROOT / "config"
-TACTILE = ("/tactile/right/contact_angle", "/tactile/left/contact_angle")
-OUTPUTS = ("/object/configuration", "/object/passive_joint", "/object/markers")
-RECORDED = (*TACTILE, *OUTPUTS, "/ground_truth/configuration", "/ground_truth/passive_joint", "/diagnostics")
+TACTILE = tactile_topics("angle")
+OUTPUTS = tuple(absolute(topic) for topic in OUTPUT_TYPES)
+RECORDED = (*TACTILE, *OUTPUTS, *GROUND_TRUTH_TOPICS, DIAGNOSTICS_TOPIC)
+#: Who must be subscribed before the replay starts: estimator and recorder to the tactile topics,
+#: the recorder to the ground truth, someone to the configuration.
+READY_SUBSCRIBERS = {**dict.fromkeys(TACTILE, 2), GROUND_TRUTH_TOPICS[0]: 1, absolute(CONFIGURATION_TOPIC): 1}
 
 #: What the demo promises on its default scenario (noise 1e-3 rad, 100 Hz): RMS bounds, SI units.
 ERROR_BOUNDS = {
@@ -72,140 +97,45 @@ class DemoSummary:
     failures: list[str] = field(default_factory=list)
 
 
-def _env(domain_id: int) -> dict[str, str]:
-    env = dict(os.environ)
-    env.update(
-        ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
-        ROS_DOMAIN_ID=str(domain_id),
-        PYTHONPATH=os.pathsep.join([str(ROOT), env.get("PYTHONPATH", "")]),
-        PYTHONUNBUFFERED="1",
-        RCUTILS_COLORIZED_OUTPUT="0",
-    )
-    return env
+def child_env(domain_id: int) -> dict[str, str]:
+    """The children's environment: loopback DDS, ``domain_id``, and this very code importable."""
+    roots = [Path(package.__file__).resolve().parents[1] for package in (kinematic_estimator, msg_tools)]
+    return ros_env(domain_id, roots)
 
 
-class Processes:
-    """Children started in their own sessions; :meth:`stop_all` SIGINTs them, then kills what hangs."""
-
-    def __init__(self, env: dict[str, str], log_dir: Path) -> None:
-        self.env, self.log_dir, self.children = env, log_dir, {}
-
-    def start(self, name: str, args: Sequence[str]) -> subprocess.Popen:
-        log = open(self.log_dir / f"{name}.log", "w")  # noqa: SIM115 -- closed in stop_all
-        process = subprocess.Popen(
-            [sys.executable, *args],
-            env=self.env,
-            cwd=ROOT,
-            stdout=log,
-            stderr=subprocess.STDOUT,
-            start_new_session=True,
-        )
-        self.children[name] = (process, log)
-        return process
-
-    def stop(self, name: str, timeout_s: float = 10.0) -> int:
-        process, log = self.children.pop(name)
-        if process.poll() is None:
-            process.send_signal(signal.SIGINT)
-            try:
-                process.wait(timeout_s)
-            except subprocess.TimeoutExpired:
-                process.kill()
-                process.wait()
-        log.close()
-        return process.returncode
-
-    def stop_all(self) -> None:
-        for name in list(self.children):
-            self.stop(name)
+def estimator_args(*ros_args: str) -> list[str]:
+    """``python`` arguments of estimator_node with the package's parameter file and sim time."""
+    params = str(config_file("estimator.yaml"))
+    return ["-m", "kinematic_estimator.estimator_node", "--ros-args", "--params-file", params, *ros_args]
 
 
-@contextlib.contextmanager
-def _processes(env: dict[str, str], log_dir: Path) -> Iterator[Processes]:
-    processes = Processes(env, log_dir)
-    previous = signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
-    try:
-        yield processes
-    finally:
-        processes.stop_all()
-        signal.signal(signal.SIGTERM, previous)
+def replay_args(bag: Path, *parameters: str) -> list[str]:
+    """``python`` arguments of a paused replay_node publishing /clock (resumed by resume_replay)."""
+    args = ["-m", "msg_tools.replay_node", "--ros-args", "-p", f"bag:={bag}"]
+    for parameter in ("publish_clock:=true", "start_paused:=true", *parameters):
+        args += ["-p", parameter]
+    return args
 
 
-_GRAPH_WAIT = """
-import rclpy, sys, time
-from std_srvs.srv import Trigger
-rclpy.init()
-node = rclpy.create_node("demo_graph_probe")
-deadline = time.monotonic() + float(sys.argv[1])
-def ready():
-    tactile = all(node.count_subscribers(t) >= 2 for t in sys.argv[2:4])  # estimator and recorder
-    truth = node.count_subscribers("/ground_truth/configuration") >= 1
-    return tactile and truth and node.count_subscribers("/object/configuration") >= 1
-while time.monotonic() < deadline and not ready():
-    time.sleep(0.1)
-if not ready():
-    sys.exit(1)
-time.sleep(0.5)  # both ends of each match see it
-client = node.create_client(Trigger, "/replay_node/resume")
-if not client.wait_for_service(timeout_sec=10.0):
-    sys.exit(2)
-future = client.call_async(Trigger.Request())
-rclpy.spin_until_future_complete(node, future, timeout_sec=10.0)
-sys.exit(0 if future.done() and future.result().success else 3)
-"""
+def synthesise(path: Path, **changes: float) -> str:
+    """``msg_tools synth PATH`` with the package's scenario and parameters (``changes``: scenario
+    fields such as ``rate_hz``); returns its one-line report."""
+    import dataclasses
 
-
-def _resume_when_ready(env: dict[str, str], timeout_s: float) -> bool:
-    """Resume the (paused) replay once estimator and recorder subscribe to everything it publishes."""
-    result = subprocess.run(
-        [sys.executable, "-c", _GRAPH_WAIT, str(timeout_s), *TACTILE], env=env, timeout=timeout_s + 30
-    )
-    return result.returncode == 0
+    scenario = dataclasses.replace(load_scenario(config_file("scenario.yaml")), **changes)
+    config = estimator_config(load_parameter_file(config_file("estimator.yaml")))
+    count = write_bag(path, scenario, config, overwrite=True)
+    return f"wrote {path}: {count} samples per sensor at {scenario.rate_hz:g} Hz, noise {scenario.noise_rad:g} rad"
 
 
 def run_pipeline(out_dir: Path, env: dict[str, str], rate: float) -> None:
     """Synthesise, then estimator + recorder + replay over DDS; leaves ``out_dir/recorded``."""
-    synth = subprocess.run(
-        [sys.executable, "-m", "msg_tools.cli", "synth", str(out_dir / "input"), "--overwrite"],
-        env=env,
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-    )
-    if synth.returncode != 0:
-        raise RuntimeError(f"synth failed: {synth.stderr.strip()}")
-    print(f"[demo] {synth.stdout.strip()}")
-    with _processes(env, out_dir) as procs:
-        procs.start(
-            "estimator_node",
-            [
-                "-m",
-                "kinematic_estimator.estimator_node",
-                "--ros-args",
-                "--params-file",
-                str(CONFIG / "estimator.yaml"),
-                "-p",
-                "use_sim_time:=true",
-            ],
-        )
+    print(f"[demo] {synthesise(out_dir / 'input')}")
+    with ProcessGroup(env, out_dir) as procs:
+        procs.start("estimator_node", estimator_args("-p", "use_sim_time:=true"))
         procs.start("record", ["-m", "msg_tools.cli", "record", str(out_dir / "recorded"), *RECORDED])
-        replay = procs.start(
-            "replay_node",
-            [
-                "-m",
-                "kinematic_estimator.replay_node",
-                "--ros-args",
-                "-p",
-                f"bag:={out_dir / 'input'}",
-                "-p",
-                "publish_clock:=true",
-                "-p",
-                f"rate:={rate}",
-                "-p",
-                "start_paused:=true",
-            ],
-        )
-        if not _resume_when_ready(env, 30.0):
+        replay = procs.start("replay_node", replay_args(out_dir / "input", f"rate:={rate}"))
+        if not resume_when_ready(env, 30.0, READY_SUBSCRIBERS):
             raise RuntimeError(f"estimator, recorder or replay did not come up: see {out_dir}/*.log")
         print("[demo] estimator_node, recorder and replay_node up; replaying")
         status = replay.wait(300)
@@ -238,7 +168,7 @@ def _latency_ms(out_dir: Path) -> tuple[float, float, list[int], int]:
 
 def _last_diagnostics(out_dir: Path) -> dict[str, str]:
     pairing: dict[str, str] = {}
-    with BagReader(out_dir / "recorded", topics=["/diagnostics"]) as reader:
+    with BagReader(out_dir / "recorded", topics=[DIAGNOSTICS_TOPIC]) as reader:
         for _raw, msg in reader.decoded():
             for status in msg.status:
                 if status.name.endswith(": pairing") or status.name.endswith(": tactile inputs"):
@@ -263,7 +193,7 @@ def _conclusions(out_dir: Path, summary: DemoSummary) -> None:
     > 1e-3 rad/s, sliding: |d_i'| > 1e-4 m/s), and the estimate's sign agreement says how much of it
     the estimator sees from the noisy angles.
     """
-    estimated, truth = _velocities(out_dir, OUTPUTS[0]), _velocities(out_dir, "/ground_truth/configuration")
+    estimated, truth = _velocities(out_dir, OUTPUTS[0]), _velocities(out_dir, GROUND_TRUTH_TOPICS[0])
     stamps = sorted(set(estimated) & set(truth))
     est, tru = np.array([estimated[s] for s in stamps]), np.array([truth[s] for s in stamps])
     rolling, sliding = np.abs(tru[:, :2]) > 1e-3, np.abs(tru[:, 4:6]) > 1e-4
@@ -344,7 +274,7 @@ def format_summary(summary: DemoSummary, out_dir: Path) -> str:
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="scripts/demo", description=__doc__.split("\n\n")[0])
-    parser.add_argument("--out", type=Path, default=ROOT / "out" / "demo", help="output folder (replaced)")
+    parser.add_argument("--out", type=Path, default=Path("out") / "demo", help="output folder (replaced)")
     parser.add_argument("--rate", type=float, default=1.0, help="replay speed factor")
     parser.add_argument("--domain-id", type=int, default=1 + os.getpid() % 100, help="ROS_DOMAIN_ID for the run")
     args = parser.parse_args(argv)
@@ -352,7 +282,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.out.exists():
         shutil.rmtree(args.out)
     args.out.mkdir(parents=True)
-    env = _env(args.domain_id)
+    env = child_env(args.domain_id)
     try:
         run_pipeline(args.out, env, args.rate)
     except KeyboardInterrupt:
@@ -361,11 +291,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except RuntimeError as exc:
         print(f"[demo] failed: {exc}", file=sys.stderr)
         return 1
-    from kinematic_estimator.core.config import load_parameter_file
-    from msg_tools.evaluate import format_table
-    from msg_tools.plot import plot_bag
+    from kinematic_estimator.offline.evaluate import format_table
+    from kinematic_estimator.offline.plot import plot_bag
 
-    arm_radius = load_parameter_file(CONFIG / "estimator.yaml")["arm_radius"]
+    arm_radius = load_parameter_file(config_file("estimator.yaml"))["arm_radius"]
     summary = summarise(args.out, arm_radius)
     plot_bag(args.out / "recorded", args.out / "fig4.png")
     print(format_summary(summary, args.out))

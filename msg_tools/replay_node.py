@@ -16,12 +16,16 @@ ticks at ``clock_rate_hz`` of bag time, between messages too, never past the mes
 
 Services ``~/pause`` and ``~/resume`` (std_srvs/Trigger). Standard ``--ros-args -r`` remaps apply to
 the recorded topic names. Exits 0 at the end (unless looping); a bag it cannot read ends it with a
-one-line error and exit code 1, after publishing every intact message before the damage.
+one-line error and exit code 1, after publishing every intact message before the damage; a bad
+parameter with one line and exit code 2. Every parameter is read-only: it is checked once, at
+start-up.
+
+Generic: it replays any bag of installed message types (``ros2 run kinematic_estimator
+replay_node`` is this module, installed with the package that ships ``msg_tools``).
 """
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import functools
 import sys
@@ -34,25 +38,26 @@ from typing import Any
 import rclpy
 import rclpy.duration
 import rclpy.exceptions
-import rclpy.utilities
 from rclpy.event_handler import PublisherEventCallbacks, QoSPublisherMatchedInfo, UnsupportedEventTypeError
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.publisher import Publisher
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from std_srvs.srv import Trigger
 
-from kinematic_estimator.conversions import ns_to_stamp
-from kinematic_estimator.ros_parameters import descriptor, rcl_error_text
 from msg_tools.bag import BagReader, RawMessage
 from msg_tools.errors import BagError, BagWarning, UnknownMessageTypeError
+from msg_tools.ros_node import descriptor, run_node
+from msg_tools.stamps import ns_to_stamp
 from msg_tools.typesupport import get_message_class
 
-__all__ = ["ReplayNode", "main"]
+__all__ = ["CLOCK_TOPIC", "NODE_NAME", "PARAMETERS", "PAUSE_SERVICE", "RESUME_SERVICE", "ReplayNode", "main"]
 
 NODE_NAME = "replay_node"
+PAUSE_SERVICE = "~/pause"
+RESUME_SERVICE = "~/resume"
+CLOCK_TOPIC = "/clock"
 _PROGRESS_PERIOD_S = 5.0
 _POLL_S = 0.05  # longest uninterrupted sleep: SIGINT, pause and /clock are noticed this fast
 
@@ -104,9 +109,9 @@ class ReplayNode(Node):
         self._resume = threading.Event()
         if not self._p["start_paused"]:
             self._resume.set()
-        self._pause_srv = self.create_service(Trigger, "~/pause", self._on_pause)
-        self._resume_srv = self.create_service(Trigger, "~/resume", self._on_resume)
-        self._clock_pub = self.create_publisher(Clock, "/clock", 10) if self._p["publish_clock"] else None
+        self._pause_srv = self.create_service(Trigger, PAUSE_SERVICE, self._on_pause)
+        self._resume_srv = self.create_service(Trigger, RESUME_SERVICE, self._on_resume)
+        self._clock_pub = self.create_publisher(Clock, CLOCK_TOPIC, 10) if self._p["publish_clock"] else None
         self._clock_period_ns = max(1, round(1e9 / self._p["clock_rate_hz"]))
         self._next_clock_ns = 0
         self._replay_publishers: dict[str, Publisher] = {}
@@ -322,64 +327,43 @@ class _Playhead:
         self.wall_start += seconds
 
 
-def _parse_cli(argv: list[str]) -> None:
-    parser = argparse.ArgumentParser(
-        prog=NODE_NAME,
-        description="Replay a rosbag2/MCAP bag on its recorded topics. "
-        "Run: ros2 run kinematic_estimator replay_node --ros-args -p bag:=PATH [-p rate:=1.0]",
-        epilog="Parameters: " + ", ".join(PARAMETERS),
-    )
-    parser.parse_args(argv)
-
-
 def _spin(executor: SingleThreadedExecutor) -> None:
     """Serve the services until the executor or the context shuts down."""
     with contextlib.suppress(KeyboardInterrupt, ExternalShutdownException, rclpy.exceptions.ROSInterruptException):
         executor.spin()
 
 
-def main(args: list[str] | None = None) -> int:
-    """Entry point of ``ros2 run kinematic_estimator replay_node``."""
-    argv = sys.argv if args is None else args
+def _play(node: ReplayNode) -> int:
+    """Play the bag while a second thread serves ~/pause and ~/resume; returns the exit status."""
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    spinner = threading.Thread(target=_spin, args=(executor,), daemon=True)
+    spinner.start()
     try:
-        _parse_cli(rclpy.utilities.remove_ros_args(argv)[1:])
-        rclpy.init(args=argv)
-    except _rclpy.RCLError as exc:  # e.g. a parameter file rcl's YAML parser refuses
-        print(f"{NODE_NAME}: {rcl_error_text(exc)}", file=sys.stderr)
-        return 2
-    node, executor, spinner, status = None, None, None, 0
-    try:
-        node = ReplayNode()
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        spinner = threading.Thread(target=_spin, args=(executor,), daemon=True)  # services while we play
-        spinner.start()
         node.play()
         if node.context.ok():
             node.get_logger().info(f"done: {node.published} messages replayed")
         else:  # shut down by SIGINT/SIGTERM: /rosout is gone, the log would fail
             print(f"{NODE_NAME}: interrupted after {node.published} messages", file=sys.stderr)
-    except (
-        ValueError,
-        rclpy.exceptions.InvalidParameterValueException,
-        rclpy.exceptions.InvalidParameterTypeException,  # e.g. topics:=/a instead of topics:=[/a]
-    ) as exc:
-        print(f"{NODE_NAME}: {exc}", file=sys.stderr)
-        status = 2
-    except BagError as exc:
-        print(f"{NODE_NAME}: cannot replay: {exc}", file=sys.stderr)
-        status = 1
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
+        return 0
     finally:
-        if executor is not None:
-            executor.shutdown(timeout_sec=1.0)
-        if spinner is not None:
-            spinner.join(timeout=2.0)  # the spin thread must be out of rcl before teardown
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return status
+        executor.shutdown(timeout_sec=1.0)
+        spinner.join(timeout=2.0)  # the spin thread must be out of rcl before teardown
+
+
+def main(args: list[str] | None = None) -> int:
+    """Entry point of ``ros2 run kinematic_estimator replay_node``."""
+    return run_node(
+        ReplayNode,
+        NODE_NAME,
+        "Replay a rosbag2/MCAP bag on its recorded topics. "
+        "Run: ros2 run kinematic_estimator replay_node --ros-args -p bag:=PATH [-p rate:=1.0]",
+        epilog="Parameters: " + ", ".join(PARAMETERS),
+        args=args,
+        refusal="",
+        run=_play,
+        run_errors={BagError: ("cannot replay: ", 1)},
+    )
 
 
 if __name__ == "__main__":

@@ -32,13 +32,26 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from kinematic_estimator.conversions import JOINT_NAMES, stamp_to_ns
+from kinematic_estimator.interface import (
+    CONFIGURATION_TOPIC,
+    GROUND_TRUTH_NAMESPACE,
+    JOINT_NAMES,
+    OUTPUT_NAMESPACE,
+    OUTPUT_TYPES,
+    PASSIVE_JOINT_TOPIC,
+    absolute,
+    renamespace,
+)
 from msg_tools.bag import BagReader, BagWarning
 from msg_tools.errors import BagError
+from msg_tools.stamps import stamp_to_ns
 
 __all__ = [
+    "ESTIMATE_PREFIX",
+    "KINDS",
     "MATCH_HORIZON_S",
     "QUANTITIES",
+    "TRUTH_PREFIX",
     "ErrorRow",
     "Evaluation",
     "EvaluationError",
@@ -46,6 +59,7 @@ __all__ = [
     "configuration_sample",
     "evaluate_bag",
     "format_table",
+    "kind_topics",
     "passive_joint_sample",
 ]
 
@@ -63,10 +77,12 @@ _UNIT_SUFFIX = ("", "/s", "/s^2")
 _ANGLES = np.array([unit == "rad" for _, unit in QUANTITIES])
 _CONFIG_SLICE = slice(0, len(JOINT_NAMES))
 _P3_SLICE = slice(len(JOINT_NAMES), len(QUANTITIES))
-_TYPES = {
-    "configuration": "trajectory_msgs/msg/JointTrajectory",
-    "passive_joint": "trajectory_msgs/msg/MultiDOFJointTrajectory",
-}
+#: The compared outputs by kind; estimates and ground truth are these topics in two namespaces.
+KINDS = {"configuration": CONFIGURATION_TOPIC, "passive_joint": PASSIVE_JOINT_TOPIC}
+#: Where the estimates are by default (``msg_tools estimate`` writes them there), and the truth.
+ESTIMATE_PREFIX = absolute(OUTPUT_NAMESPACE)
+TRUTH_PREFIX = absolute(GROUND_TRUTH_NAMESPACE)
+_TYPES = {kind: OUTPUT_TYPES[topic] for kind, topic in KINDS.items()}
 
 FloatArray = NDArray[np.float64]
 #: One message's values: (positions, velocities, accelerations), each None when not given.
@@ -295,18 +311,22 @@ def passive_joint_sample(msg: Any) -> _Sample:
 _SAMPLERS = {"configuration": (configuration_sample, _CONFIG_SLICE), "passive_joint": (passive_joint_sample, _P3_SLICE)}
 
 
+def kind_topics(prefix: str) -> dict[str, str]:
+    """{kind: topic} of the compared outputs under ``prefix`` (``/object`` -> ``/object/configuration``, ...)."""
+    return {kind: renamespace(topic, prefix) for kind, topic in KINDS.items()}
+
+
 def _topic_pairs(bag: str | os.PathLike[str], estimate_prefix: str, truth_prefix: str) -> dict[str, tuple[str, str]]:
     """{kind: (estimate topic, truth topic)} of the pairs the bag holds both of; raises EvaluationError."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", BagWarning)  # the streaming reader reports the bag's problems
         with BagReader(bag) as reader:
             types = {t.name: t.type for t in reader.info.topics}
-    estimates = {k: f"{estimate_prefix.rstrip('/')}/{k}" for k in _TYPES}
-    truth = {k: f"{truth_prefix.rstrip('/')}/{k}" for k in _TYPES}
-    for topic in (*estimates.values(), *truth.values()):
-        kind = topic.rsplit("/", 1)[1]
-        if topic in types and types[topic] != _TYPES[kind]:
-            raise EvaluationError(f"{bag}: topic {topic} has type {types[topic]}, expected {_TYPES[kind]}")
+    estimates, truth = kind_topics(estimate_prefix), kind_topics(truth_prefix)
+    for kind in _TYPES:
+        for topic in (estimates[kind], truth[kind]):
+            if topic in types and types[topic] != _TYPES[kind]:
+                raise EvaluationError(f"{bag}: topic {topic} has type {types[topic]}, expected {_TYPES[kind]}")
     if not any(t in types for t in estimates.values()):
         raise EvaluationError(
             f"{bag}: no estimator outputs ({' or '.join(estimates.values())}); run 'msg_tools estimate' first"
@@ -324,8 +344,8 @@ def _topic_pairs(bag: str | os.PathLike[str], estimate_prefix: str, truth_prefix
 def evaluate_bag(
     bag: str | os.PathLike[str],
     skip_s: float = 0.0,
-    estimate_prefix: str = "/object",
-    truth_prefix: str = "/ground_truth",
+    estimate_prefix: str = ESTIMATE_PREFIX,
+    truth_prefix: str = TRUTH_PREFIX,
 ) -> Evaluation:
     """RMS and max |estimate - truth| of every configuration and passive-joint quantity in ``bag``.
 

@@ -1,0 +1,151 @@
+"""The estimator's public ROS interface, written once: names, types, QoS and shared constants.
+
+Everything a user, a launch file, a test or a tool must agree on with ``estimator_node`` is here,
+and imported wherever it is needed (the node, the offline tools, the benchmarks, the tests, the
+demo); the README's interface table is this module in prose.
+
+Topic names are node-relative (``object/configuration``), so namespaces and ``--ros-args -r``
+remaps apply; :func:`absolute` gives the name the node resolves them to in a namespace (``/`` by
+default), as a bag or another node sees it.
+"""
+
+from __future__ import annotations
+
+import math
+
+from rclpy.qos import QoSProfile, qos_profile_sensor_data
+
+from kinematic_estimator.core.config import INPUT_MODES
+
+__all__ = [
+    "CONFIGURATION_TOPIC",
+    "CONFIGURATION_TYPE",
+    "CONTACT_RADIUS_FRACTION",
+    "DIAGNOSTICS_QOS",
+    "DIAGNOSTICS_TOPIC",
+    "GROUND_TRUTH_NAMESPACE",
+    "GROUND_TRUTH_TOPICS",
+    "INPUT_MODES",
+    "INPUT_QOS",
+    "JOINT_NAMES",
+    "LEFT_OFFSET_TOPIC",
+    "LEFT_OFFSET_TYPE",
+    "MARKERS_QOS",
+    "MARKERS_TOPIC",
+    "MARKERS_TYPE",
+    "MARKER_PERIOD_NS",
+    "MAX_ABS_ANGLE_RAD",
+    "NODE_NAME",
+    "OUTPUT_NAMESPACE",
+    "OUTPUT_QOS",
+    "OUTPUT_TYPES",
+    "PASSIVE_JOINT_NAME",
+    "PASSIVE_JOINT_TOPIC",
+    "PASSIVE_JOINT_TYPE",
+    "RESET_SERVICE",
+    "SIDES",
+    "TACTILE_TOPICS",
+    "TACTILE_TYPES",
+    "absolute",
+    "renamespace",
+]
+
+#: The node's default name (``--ros-args -r __node:=...`` renames it).
+NODE_NAME = "estimator_node"
+
+#: The two contacts, in the order of every (right, left) pair: right = contact s1, left = s2.
+SIDES = ("right", "left")
+
+# -- inputs -----------------------------------------------------------------------------------
+
+#: Tactile inputs per ``input_mode`` (:data:`INPUT_MODES`), (right, left).
+TACTILE_TOPICS = {
+    "angle": ("tactile/right/contact_angle", "tactile/left/contact_angle"),
+    "point": ("tactile/right/contact_point", "tactile/left/contact_point"),
+}
+#: Their message types: ``position[0]`` = theta (rad), or a contact point in the arm's frame.
+TACTILE_TYPES = {"angle": "sensor_msgs/msg/JointState", "point": "geometry_msgs/msg/PointStamped"}
+#: The left arm's centre (x_rl, y_rl) in the base frame, when the arms move (optional input).
+LEFT_OFFSET_TOPIC = "arms/left_offset"
+LEFT_OFFSET_TYPE = "geometry_msgs/msg/PointStamped"
+
+#: Sensor-data QoS (best effort, volatile), with room for a burst of 1 kHz samples while the node is
+#: busy (0.1 s: deeper would let the outputs fall further behind the measurements when it is
+#: overloaded; what DDS drops beyond it is counted from the publishers' sequence numbers).
+INPUT_QOS = QoSProfile(
+    depth=100,
+    reliability=qos_profile_sensor_data.reliability,
+    durability=qos_profile_sensor_data.durability,
+    history=qos_profile_sensor_data.history,
+)
+
+#: Point mode: a contact point closer to the arm's centre than this fraction of r_a has no
+#: direction, so no angle (rejected as ``point_at_centre``).
+CONTACT_RADIUS_FRACTION = 0.05
+#: The largest |contact angle| (rad) accepted: (-pi, pi] and [0, 2 pi) conventions both fit inside.
+MAX_ABS_ANGLE_RAD = 2.0 * math.pi
+
+# -- outputs ----------------------------------------------------------------------------------
+
+#: The namespace of the outputs (relative to the node's).
+OUTPUT_NAMESPACE = "object"
+CONFIGURATION_TOPIC = f"{OUTPUT_NAMESPACE}/configuration"
+CONFIGURATION_TYPE = "trajectory_msgs/msg/JointTrajectory"
+PASSIVE_JOINT_TOPIC = f"{OUTPUT_NAMESPACE}/passive_joint"
+PASSIVE_JOINT_TYPE = "trajectory_msgs/msg/MultiDOFJointTrajectory"
+MARKERS_TOPIC = f"{OUTPUT_NAMESPACE}/markers"
+MARKERS_TYPE = "visualization_msgs/msg/MarkerArray"
+#: Every output topic with its type, in the order one estimate publishes them.
+OUTPUT_TYPES = {
+    CONFIGURATION_TOPIC: CONFIGURATION_TYPE,
+    PASSIVE_JOINT_TOPIC: PASSIVE_JOINT_TYPE,
+    MARKERS_TOPIC: MARKERS_TYPE,
+}
+DIAGNOSTICS_TOPIC = "/diagnostics"
+#: ``std_srvs/srv/Trigger``: restarts the filters and the sliding reference.
+RESET_SERVICE = "~/reset"
+
+#: ``joint_names`` of object/configuration, in this order (q3 = theta2 - theta1).
+JOINT_NAMES = ("theta1", "theta2", "l1", "l2", "d1", "d2", "q3")
+#: ``joint_names`` of object/passive_joint.
+PASSIVE_JOINT_NAME = "passive_joint"
+
+#: Reliable, keep-last: a slow consumer cannot grow the node's memory beyond this many samples per
+#: topic, and a consumer (``msg_tools record``) that stalls for up to 1 s of 1 kHz outputs still
+#: gets every one.
+OUTPUT_QOS = QoSProfile(depth=1000)
+MARKERS_QOS = QoSProfile(depth=10)
+DIAGNOSTICS_QOS = QoSProfile(depth=10)
+#: Markers are for eyes: at most one MarkerArray per this much stamp time (~30 Hz), whatever the
+#: input rate.
+MARKER_PERIOD_NS = 33_000_000
+
+# -- ground truth (msg_tools synth writes it, evaluate and plot compare with it) -----------------
+
+GROUND_TRUTH_NAMESPACE = "ground_truth"
+
+
+def absolute(name: str, namespace: str = "", node: str = NODE_NAME) -> str:
+    """The absolute name of a node-relative topic or service ``name`` in ``namespace`` (``""``: the
+    root), as ROS resolves it: ``object/configuration`` -> ``/object/configuration``; a private
+    name of the node ``node``, ``~/reset`` -> ``/estimator_node/reset``. Absolute names stay as they are.
+    """
+    if name.startswith("/"):
+        return name
+    base = namespace.rstrip("/")
+    if name.startswith("~/"):
+        return f"{base}/{node}/{name[2:]}"
+    return f"{base}/{name}"
+
+
+def renamespace(topic: str, namespace: str) -> str:
+    """``topic``'s last name under ``namespace`` (absolute): ``object/configuration`` ->
+    ``/ground_truth/configuration``."""
+    return f"{absolute(namespace).rstrip('/')}/{topic.rsplit('/', 1)[-1]}"
+
+
+#: The exact configuration and passive joint of a synthesised bag: the output types, in this namespace.
+GROUND_TRUTH_TOPICS = (
+    renamespace(CONFIGURATION_TOPIC, GROUND_TRUTH_NAMESPACE),
+    renamespace(PASSIVE_JOINT_TOPIC, GROUND_TRUTH_NAMESPACE),
+)
