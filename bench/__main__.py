@@ -1,16 +1,17 @@
 """``python -m bench``: every benchmark, one after the other (the machine's cores are shared), as tables.
 
-1. :mod:`bench.bench_node`: estimator_node's throughput and latency over DDS against a relay node.
+1. :mod:`bench.bench_node`: estimator_node's CPU per pair, delivery and latency over DDS against the
+   textbook minimal relay, with and without a CPU hog.
 2. :mod:`bench.bench_offline`: ``msg_tools estimate`` against reading the bag; memory; the core alone;
    where the time goes.
 3. :mod:`bench.bench_accuracy`: rates and accelerations at the default tuning against the best
    tuning of each method, on the exact ground truth.
 
 ``--quick`` is a smoke run (well under a minute); ``--only`` picks parts; ``--repeat N`` runs the
-node and offline measurements N times and keeps each one's best (a shared machine only ever makes a
-run worse); ``--what-if`` adds the what-if nodes to part 1 (``bench/*_node.py``). Child processes that start
-rclpy get ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` and ``ROS_DOMAIN_ID`` (from the environment,
-else one of 60-69). Nothing here asserts a time: the numbers are printed, with the targets beside them.
+node measurements N times (medians) and the offline ones N times (each one's best: a shared machine
+only ever makes a run worse). Child processes that start rclpy get
+``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` and ``ROS_DOMAIN_ID`` (from the environment, else one of
+60-69). Nothing here asserts a time: the numbers are printed, with the targets beside them.
 """
 
 from __future__ import annotations
@@ -26,9 +27,11 @@ __all__ = ["PARTS", "main"]
 
 
 def _node(args: argparse.Namespace, command: str) -> None:
-    results = bench_node.run(args.quick, what_if=args.what_if, repeat=args.repeat)
-    bench_node.print_results(results, command)
-    bench_node.print_callbacks(bench_node.callback_costs(args.quick), results)
+    anchor = bench_node.default_anchor()
+    hogs = (False,) if args.quick else (False, True)
+    results = bench_node.merge(bench_node.run(args.quick, repeat=args.repeat, anchor=anchor, hogs=hogs))
+    bench_node.print_results(results, command, anchor, args.repeat)
+    bench_node.print_costs(bench_node.costs(args.quick), results)
 
 
 def _offline(args: argparse.Namespace, command: str) -> None:
@@ -52,8 +55,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m bench", description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="smoke run: few pairs, small bags, coarse grids")
     parser.add_argument("--only", nargs="+", choices=tuple(PARTS), default=list(PARTS), help="parts to run")
-    parser.add_argument("--repeat", type=int, default=1, help="node and offline runs: N times each, keep the best")
-    parser.add_argument("--what-if", action="store_true", help="node part: also the what-if nodes (bench/*_node.py)")
+    parser.add_argument("--repeat", type=int, default=1, help="node and offline runs: N times each (see above)")
     args = parser.parse_args(argv)
     command = "python -m bench " + " ".join(sys.argv[1:] if argv is None else argv)
     failed = []

@@ -307,7 +307,7 @@ def core_speeds(quick: bool) -> list[tuple[str, float]]:
 
 def _encoder_speed(estimates: list, config: object) -> list[tuple[str, float]]:
     """The output messages through the offline tools' direct CDR encoder."""
-    from kinematic_estimator.offline.output_encoder import OutputEncoder
+    from kinematic_estimator.output_encoder import OutputEncoder
 
     encoder = OutputEncoder("base", config.geometry, False)  # type: ignore[attr-defined]
 
@@ -333,7 +333,7 @@ _STAGES = (  # (stage, path fragments); the first match wins
     ("pairing", ("core/pairing.py",)),
     ("kinematics", ("core/kinematics.py",)),
     ("pipeline (sample assembly, batching, counters)", ("core/pipeline.py",)),
-    ("estimate.py (decode loop, batching, encoding)", ("offline/estimate.py", "offline/output_encoder.py")),
+    ("estimate.py (decode loop, batching, encoding)", ("offline/estimate.py", "kinematic_estimator/output_encoder.py")),
 )
 
 

@@ -28,6 +28,7 @@ __all__ = [
     "peak_rss_mb",
     "percentiles",
     "print_table",
+    "process_cpu_s",
     "stage_times",
 ]
 
@@ -48,6 +49,24 @@ def domain_id() -> int:
 def child_env(domain: int) -> dict[str, str]:
     """The environment of a child process: loopback DDS, ``domain``, this repository importable."""
     return ros_env(domain, [ROOT])
+
+
+def process_cpu_s(pid: int | str = "self") -> float:
+    """CPU time (s) of every thread of a process so far, in nanoseconds' resolution: the sum of
+    ``/proc/<pid>/task/*/schedstat`` (time on CPU); :func:`cpu_seconds` (clock ticks) where the
+    kernel has no schedstat. Threads that ended are not counted (a node's threads live as long as it)."""
+    total_ns, found = 0, False
+    try:
+        tasks = os.listdir(f"/proc/{pid}/task")
+    except OSError:
+        return cpu_seconds(pid)
+    for task in tasks:
+        try:
+            total_ns += int(Path(f"/proc/{pid}/task/{task}/schedstat").read_text().split()[0])
+            found = True
+        except (OSError, ValueError, IndexError):
+            continue
+    return total_ns * 1e-9 if found else cpu_seconds(pid)
 
 
 def cpu_seconds(pid: int | str = "self") -> float:

@@ -49,6 +49,7 @@ __all__ = [
     "EstimateMessages",
     "InvalidMessageError",
     "MarkerThrottle",
+    "angle_sample",
     "configuration_message",
     "contact_point_to_angle",
     "joint_state_to_angle",
@@ -56,6 +57,7 @@ __all__ = [
     "marker_array",
     "ns_to_stamp",
     "passive_joint_message",
+    "point_angle",
     "stamp_to_ns",
     "tactile_to_angle",
 ]
@@ -73,42 +75,54 @@ def joint_state_to_angle(msg: JointState) -> tuple[int, float, float | None]:
     """(stamp_ns, contact angle rad, measured rolling rate rad/s or None) from a tactile JointState.
 
     One message carries one contact: ``position[0]`` (and ``velocity[0]``, if any); further elements,
-    ``name`` and ``effort`` are ignored. A non-finite angle or rate is returned as it is (the
+    ``name`` and ``effort`` are ignored. See :func:`angle_sample` for what is refused.
+    """
+    position = float(msg.position[0]) if len(msg.position) > 0 else None
+    rate = float(msg.velocity[0]) if len(msg.velocity) > 0 else None
+    return angle_sample(stamp_to_ns(msg.header.stamp), position, rate)
+
+
+def angle_sample(stamp_ns: int, position: float | None, rate: float | None) -> tuple[int, float, float | None]:
+    """A tactile JointState's stamp (ns), ``position[0]`` (None: empty) and ``velocity[0]`` (None:
+    empty), checked: the checks of :func:`joint_state_to_angle`, for fields read without a message
+    object (:mod:`msg_tools.cdr_fields`). A non-finite angle or rate is returned as it is (the
     pipeline rejects and counts it as ``nonfinite``).
 
     Raises:
-        InvalidMessageError: no position, a zero stamp (an unset header carries no time), or an angle
-            beyond +-:data:`MAX_ABS_ANGLE_RAD` (no wrapping convention gives one: garbage, which the
-            filter would otherwise take modulo 2 pi as a plausible angle).
+        InvalidMessageError: a zero stamp (an unset header carries no time), no position, or an
+            angle beyond +-:data:`MAX_ABS_ANGLE_RAD` (no wrapping convention gives one: garbage,
+            which the filter would otherwise take modulo 2 pi as a plausible angle).
     """
-    stamp_ns = _checked_stamp(msg.header)
-    if len(msg.position) == 0:
+    _check_stamp(stamp_ns)
+    if position is None:
         raise InvalidMessageError("empty_position", "JointState.position is empty: no contact angle")
-    angle = float(msg.position[0])
-    if math.isfinite(angle) and abs(angle) > MAX_ABS_ANGLE_RAD:
+    if math.isfinite(position) and abs(position) > MAX_ABS_ANGLE_RAD:
         raise InvalidMessageError(
-            "angle_out_of_range", f"contact angle {angle:.6g} rad is outside +-2 pi: not a measured angle"
+            "angle_out_of_range", f"contact angle {position:.6g} rad is outside +-2 pi: not a measured angle"
         )
-    rate = float(msg.velocity[0]) if len(msg.velocity) > 0 else None
-    return stamp_ns, angle, rate
+    return stamp_ns, position, rate
 
 
 def contact_point_to_angle(msg: PointStamped, min_radius_m: float) -> tuple[int, float]:
-    """(stamp_ns, theta = atan2(y, x)) from a contact point in its arm's frame.
+    """(stamp_ns, theta = atan2(y, x)) from a contact point in its arm's frame (see :func:`point_angle`)."""
+    return point_angle(stamp_to_ns(msg.header.stamp), msg.point.x, msg.point.y, min_radius_m)
+
+
+def point_angle(stamp_ns: int, x_m: float, y_m: float, min_radius_m: float) -> tuple[int, float]:
+    """(stamp_ns, theta = atan2(y, x)) of a contact point's stamp and coordinates in its arm's frame.
 
     Raises:
         InvalidMessageError: a zero stamp, or a point closer than ``min_radius_m`` to the arm's
             centre (its direction, and so the angle, is undefined there).
     """
-    stamp_ns = _checked_stamp(msg.header)
-    x, y = msg.point.x, msg.point.y
-    if not (math.isfinite(x) and math.isfinite(y)):
+    _check_stamp(stamp_ns)
+    if not (math.isfinite(x_m) and math.isfinite(y_m)):
         return stamp_ns, math.nan
-    if math.hypot(x, y) < min_radius_m:
+    if math.hypot(x_m, y_m) < min_radius_m:
         raise InvalidMessageError(
-            "point_at_centre", f"contact point ({x:.3g}, {y:.3g}) is at the arm's centre: no angle"
+            "point_at_centre", f"contact point ({x_m:.3g}, {y_m:.3g}) is at the arm's centre: no angle"
         )
-    return stamp_ns, math.atan2(y, x)
+    return stamp_ns, math.atan2(y_m, x_m)
 
 
 def tactile_to_angle(msg: JointState | PointStamped, arm_radius_m: float) -> tuple[int, float, float | None]:
@@ -127,11 +141,9 @@ def tactile_to_angle(msg: JointState | PointStamped, arm_radius_m: float) -> tup
     return stamp_ns, angle, None
 
 
-def _checked_stamp(header: Header) -> int:
-    stamp_ns = stamp_to_ns(header.stamp)
+def _check_stamp(stamp_ns: int) -> None:
     if stamp_ns == 0:
         raise InvalidMessageError("zero_stamp", "header.stamp is zero: the measurement time is unknown")
-    return stamp_ns
 
 
 def configuration_message(

@@ -17,8 +17,19 @@ Services:
 Parameters:
     see :data:`kinematic_estimator.core.config.PARAMETERS` and ``config/estimator.yaml``.
 
+Inputs are taken raw and drained: on every wake the node takes every queued message of its inputs
+and feeds them to the pipeline merged in stamp order (:mod:`kinematic_estimator.tactile_inputs`),
+reading their few fields straight from the CDR bytes (:mod:`msg_tools.cdr_fields`); outputs are
+published pre-serialised (:class:`~kinematic_estimator.output_encoder.OutputEncoder`). ``main()``
+spins it on a :class:`~msg_tools.executor.DrainingExecutor`, which serves the wake-up, the
+parameter services, the reset service and the diagnostics timer without rebuilding its wait set;
+under any other executor the node works the same, at a higher cost per message. The inputs' QoS
+can be overridden with ROS's standard parameters, ``qos_overrides./<topic>.subscription.<policy>``
+(reliability, history, depth, durability), e.g. a reliable channel from a reliable driver.
+
 Inputs that are rejected, each counted as ``rejected <reason>`` in the ``tactile inputs``
-diagnostics (WARN) with a throttled log line: ``zero_stamp``, ``empty_position``,
+diagnostics (WARN) with a throttled log line: ``undecodable`` (bytes that are no message of the
+input's type), ``zero_stamp``, ``empty_position``,
 ``angle_out_of_range`` (|theta| > 2 pi), ``point_at_centre`` (point mode), ``nonfinite``, and
 ``future_stamp``: a stamp more than ``time_jump_threshold_s`` ahead of both the node's clock and
 the last accepted stamp (with ``use_sim_time`` the clock is /clock, which DDS does not order with
@@ -39,27 +50,29 @@ the on-set callback (a refused change keeps the old values) and applied in the p
 
 from __future__ import annotations
 
-import math
+import copy
 import sys
 from collections.abc import Sequence
 from typing import Any
 
+import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PointStamped
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
-from rclpy.event_handler import PublisherEventCallbacks
+from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.publisher import Publisher
 from rclpy.qos import QoSProfile
+from rclpy.qos_overriding_options import QoSOverridingOptions
+from rclpy.subscription import Subscription
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Header
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory, MultiDOFJointTrajectory
 from visualization_msgs.msg import MarkerArray
 
-from kinematic_estimator import conversions
 from kinematic_estimator.core.config import (
     PARAMETERS,
     EstimatorConfig,
@@ -68,14 +81,8 @@ from kinematic_estimator.core.config import (
     estimator_config,
 )
 from kinematic_estimator.core.kinematics import Validity
-from kinematic_estimator.core.pipeline import (
-    EstimatorPipeline,
-    FilteredSample,
-    InputEvent,
-    ObjectEstimate,
-    Side,
-)
-from kinematic_estimator.diagnostics import FrequencyWindow, StatusBuilder
+from kinematic_estimator.core.pipeline import EstimatorPipeline, FilteredSample, ObjectEstimate, Side
+from kinematic_estimator.diagnostics import StatusBuilder
 from kinematic_estimator.interface import (
     CONFIGURATION_TOPIC,
     DIAGNOSTICS_QOS,
@@ -91,10 +98,12 @@ from kinematic_estimator.interface import (
     SIDES,
     TACTILE_TOPICS,
 )
+from kinematic_estimator.output_encoder import OutputEncoder
+from kinematic_estimator.tactile_inputs import InputStage
+from msg_tools.executor import DrainingExecutor
 from msg_tools.ros_node import descriptor, run_node
-from msg_tools.transport import SequenceGaps
 
-__all__ = ["EstimatorNode", "StartupError", "main"]
+__all__ = ["EstimatorNode", "StartupError", "main", "spin"]
 
 _SIDES = {Side.RIGHT: SIDES[0], Side.LEFT: SIDES[1]}
 
@@ -117,11 +126,6 @@ class EstimatorNode(Node):
             raise StartupError(str(exc)) from None
         self.add_on_set_parameters_callback(self._check_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
-        self._last_receipt_ns: list[int | None] = [None, None]
-        self._gaps = [SequenceGaps(), SequenceGaps()]  # what DDS dropped before we took it
-        self._last_accepted_ns: dict[str, int] = {}  # by stream, for the future-stamp check
-        self._last_delay_s = [math.nan, math.nan]
-        self._rates = [FrequencyWindow(), FrequencyWindow(), FrequencyWindow()]  # over steady time
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._input_rejects: dict[str, int] = {}
         self._reject_logged_ns: dict[str, int] = {}  # steady time of the last log line, by reason
@@ -158,19 +162,17 @@ class EstimatorNode(Node):
     def _create_interfaces(self) -> None:
         mode = self._values["input_mode"]
         msg_type = JointState if mode == "angle" else PointStamped
-        self._subscriptions_in = [
-            self.create_subscription(
-                msg_type, topic, lambda msg, info, side=side: self._on_tactile(side, msg, info), INPUT_QOS
-            )
-            for side, topic in zip((Side.RIGHT, Side.LEFT), TACTILE_TOPICS[mode], strict=True)
-        ]
-        self._offset_sub = self.create_subscription(PointStamped, LEFT_OFFSET_TOPIC, self._on_offset, INPUT_QOS)
+        inputs = ((*TACTILE_TOPICS[mode], LEFT_OFFSET_TOPIC), (msg_type, msg_type, PointStamped))
+        subscriptions = tuple(
+            self._input(index, msg, topic) for index, (topic, msg) in enumerate(zip(*inputs, strict=True))
+        )
+        self._inputs = InputStage(subscriptions, mode, self._pipeline, self.get_clock(), self._count_reject, self._warn)
         self._publishers_out = {
             CONFIGURATION_TOPIC: self._publisher(JointTrajectory, CONFIGURATION_TOPIC),
             PASSIVE_JOINT_TOPIC: self._publisher(MultiDOFJointTrajectory, PASSIVE_JOINT_TOPIC),
             MARKERS_TOPIC: self._publisher(MarkerArray, MARKERS_TOPIC, MARKERS_QOS),
         }
-        self._messages = self._make_message_builder()
+        self._encoder = self._make_encoder()
         self._diag_pub = self._publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, DIAGNOSTICS_QOS)
         self._reset_srv = self.create_service(Trigger, RESET_SERVICE, self._on_reset)
         # Diagnostics run on the steady clock: they must keep coming when the inputs (and, with
@@ -179,75 +181,47 @@ class EstimatorNode(Node):
             self._values["diagnostics_period_s"], self._publish_diagnostics, clock=self._steady
         )
 
+    def _input(self, index: int, msg_type: type, topic: str) -> Subscription:
+        """Input ``index`` (0 right, 1 left, 2 arm offset): raw, its QoS open to ``qos_overrides``."""
+        return self.create_subscription(
+            msg_type,
+            topic,
+            lambda data, info: self.on_input_message(index, data, info),
+            copy.copy(INPUT_QOS),  # rclpy writes the overrides into the profile it is given
+            raw=True,
+            event_callbacks=SubscriptionEventCallbacks(use_default_callbacks=False),
+            qos_overriding_options=QoSOverridingOptions.with_default_policies(),
+        )
+
     def _publisher(self, msg_type: type, topic: str, qos: QoSProfile = OUTPUT_QOS) -> Publisher:
         """A publisher without rclpy's default QoS-event handlers (the subscriber side reports an
-        incompatible QoS too): each handler is one more entry in every wait set the executor
-        builds, which at 1 kHz is most of our CPU time."""
+        incompatible QoS too): each handler is one more entry in the executor's wait set."""
         return self.create_publisher(
             msg_type, topic, qos, event_callbacks=PublisherEventCallbacks(use_default_callbacks=False)
         )
 
     # -- inputs ----------------------------------------------------------------------------
-    def _on_tactile(self, side: Side, msg: JointState | PointStamped, info: dict[str, Any]) -> None:
-        self._gaps[side].see(info)
-        now_ns = self.get_clock().now().nanoseconds
-        self._last_receipt_ns[side] = now_ns
-        self._rates[side].event()
-        try:
-            stamp_ns, angle, rate = conversions.tactile_to_angle(msg, self._values["arm_radius"])
-        except conversions.InvalidMessageError as exc:
-            self._count_reject(exc.reason, f"{_SIDES[side]} input rejected: {exc}")
-            return
-        if not self._accept_stamp("tactile", stamp_ns, now_ns):
-            self._count_reject("future_stamp", f"{_SIDES[side]} input rejected: {self._future_text(stamp_ns, now_ns)}")
-            return
-        self._last_delay_s[side] = (now_ns - stamp_ns) * 1e-9
-        event, samples = self._pipeline.add_angle(side, stamp_ns, angle, rate)
-        if event is InputEvent.TIME_JUMP:
-            self.get_logger().warning(
-                f"time jumped backwards to {stamp_ns * 1e-9:.3f} s on the {_SIDES[side]} input: filters reset"
-            )
-        elif event is not InputEvent.QUEUED:
-            self.get_logger().warning(
-                f"{_SIDES[side]} input at {stamp_ns * 1e-9:.6f} s rejected: {event.value}",
-                throttle_duration_sec=1.0,
-            )
-        self._publish(samples)
+    @property
+    def input_subscriptions(self) -> tuple[Subscription, ...]:
+        """The input subscriptions (right, left, arm offset): give them to
+        :meth:`~msg_tools.executor.DrainingExecutor.add_drain` with :meth:`drain_inputs`."""
+        return tuple(stream.subscription for stream in self._inputs.streams)
 
-    def _on_offset(self, msg: PointStamped) -> None:
-        self._rates[2].event()
-        stamp_ns, now_ns = conversions.stamp_to_ns(msg.header.stamp), self.get_clock().now().nanoseconds
-        if not self._accept_stamp("offset", stamp_ns, now_ns):
-            text = self._future_text(stamp_ns, now_ns)
-            self._count_reject("offset_future_stamp", f"{LEFT_OFFSET_TOPIC} rejected: {text}")
-            return
-        event, samples = self._pipeline.add_arm_offset(stamp_ns, msg.point.x, msg.point.y)
-        if event is not InputEvent.QUEUED:
-            self._count_reject(f"offset_{event.value}", f"{LEFT_OFFSET_TOPIC} rejected: {event.value}")
-        self._publish(samples)
+    def drain_inputs(self) -> None:
+        """Take and use every queued input message; publish what became due."""
+        self._publish(self._inputs.drain())
 
-    def _accept_stamp(self, stream: str, stamp_ns: int, now_ns: int) -> bool:
-        """False for a future stamp: more than ``time_jump_threshold_s`` ahead of both the node's
-        clock and the last stamp accepted on ``stream`` ("tactile" or "offset"), see the module
-        doc; otherwise the stamp becomes that last accepted one.
+    def on_input_message(self, index: int, data: bytes, info: dict[str, Any]) -> None:
+        """Input ``index`` (0 right, 1 left, 2 arm offset) from an executor that calls subscription
+        callbacks: use this message, then everything queued behind it."""
+        self._publish(self._inputs.take_one(index, data, info))
+        self.drain_inputs()
 
-        Accepted, it would become the newest stamp, and every correct one after it would then look
-        like a time jump backwards (filters reset). The clock alone cannot judge: with
-        ``use_sim_time`` it is one more topic, and DDS does not order it with the tactile ones (at a
-        replay's loop the /clock jump back can be taken before the last messages of the previous
-        pass), so a stamp near the last accepted one is never future; nor is any stamp while the
-        clock reads 0 (before the first /clock message) and nothing has been accepted yet.
-        """
-        last = self._last_accepted_ns.get(stream)
-        references = [t for t in (now_ns if now_ns > 0 else None, last) if t is not None]
-        if references and stamp_ns - max(references) > self._pipeline.config.time_jump_threshold_ns:
-            return False
-        self._last_accepted_ns[stream] = stamp_ns
-        return True
-
-    @staticmethod
-    def _future_text(stamp_ns: int, now_ns: int) -> str:
-        return f"stamp {stamp_ns * 1e-9:.6f} s is far ahead of the node clock ({now_ns * 1e-9:.6f} s) and the inputs"
+    def _warn(self, text: str, throttle: bool) -> None:
+        if throttle:
+            self.get_logger().warning(text, throttle_duration_sec=1.0)
+        else:
+            self.get_logger().warning(text)
 
     def _count_reject(self, reason: str, log_line: str) -> None:
         """Count a rejected input; log it, at most once a second per reason.
@@ -275,15 +249,15 @@ class EstimatorNode(Node):
             self._publish_estimate(estimate)
 
     def _publish_estimate(self, estimate: ObjectEstimate) -> None:
-        for topic, msg in self._messages.build(estimate):
-            self._publishers_out[topic].publish(msg)
+        publishers = self._publishers_out
+        for topic, data in self._encoder.encode(estimate):
+            publishers[topic].publish(data)
         self._published += 1
         self._positions_only += estimate.sample.warming_up
 
-    def _make_message_builder(self) -> conversions.EstimateMessages:
-        return conversions.EstimateMessages(
-            self._values["base_frame_id"], self._pipeline.config.geometry, self._values["publish_markers"]
-        )
+    def _make_encoder(self) -> OutputEncoder:
+        values = self._values
+        return OutputEncoder(values["base_frame_id"], self._pipeline.config.geometry, values["publish_markers"])
 
     def _on_reset(self, _request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         self._pipeline.reset()
@@ -296,7 +270,7 @@ class EstimatorNode(Node):
         """The values and configuration with ``parameters`` changed; ValueError if they are refused."""
         values = dict(self._values)
         for parameter in parameters:
-            if parameter.name != "use_sim_time":
+            if parameter.name in values:  # not use_sim_time, nor the read-only qos_overrides.*
                 values[parameter.name] = check_parameter(parameter.name, parameter.value)
         return values, estimator_config(values)
 
@@ -310,10 +284,13 @@ class EstimatorNode(Node):
 
     def _apply_parameters(self, parameters: list[Parameter]) -> None:
         """Post-set: the changes are accepted and set; apply them (the filters restart)."""
-        self._values, config = self._changed(parameters)
+        ours = [p for p in parameters if p.name in self._values]
+        if not ours:
+            return
+        self._values, config = self._changed(ours)
         self._pipeline.reconfigure(config)
-        self._messages = self._make_message_builder()
-        self.get_logger().info(f"parameters changed ({', '.join(p.name for p in parameters)}): filters restarted")
+        self._encoder = self._make_encoder()
+        self.get_logger().info(f"parameters changed ({', '.join(p.name for p in ours)}): filters restarted")
 
     # -- diagnostics -----------------------------------------------------------------------
     def _publish_diagnostics(self) -> None:
@@ -333,15 +310,16 @@ class EstimatorNode(Node):
         status = self._status("tactile inputs")
         timeout_ns = self._values["stale_timeout_s"] * 1e9
         lost = 0
+        streams = self._inputs.streams
         for side in (Side.RIGHT, Side.LEFT):
-            name, last = _SIDES[side], self._last_receipt_ns[side]
-            status.add(f"{name} rate (Hz)", self._rates[side].tick(self._steady.now().nanoseconds))
-            status.add(f"{name} stamp delay (s)", self._last_delay_s[side])
-            if last is None or now_ns - last > timeout_ns:
+            name, stream = _SIDES[side], streams[side]
+            status.add(f"{name} rate (Hz)", stream.rate.tick(self._steady.now().nanoseconds))
+            status.add(f"{name} stamp delay (s)", stream.last_delay_s)
+            if stream.last_receipt_ns is None or now_ns - stream.last_receipt_ns > timeout_ns:
                 status.merge(DiagnosticStatus.STALE, f"{name} input stale")
             lost += self._add_lost(status, side)
         status.add("left_arm_offset source", "topic" if self._pipeline.uses_live_offset else "parameter")
-        status.add("left_arm_offset rate (Hz)", self._rates[2].tick(self._steady.now().nanoseconds))
+        status.add("left_arm_offset rate (Hz)", streams[2].rate.tick(self._steady.now().nanoseconds))
         status.add_all(sorted((f"rejected {k}", v) for k, v in self._input_rejects.items()))
         status.add_all(sorted((f"rejected {k}", v) for k, v in self._pipeline.counters.rejected.items()))
         if self._input_rejects or self._pipeline.counters.rejected:
@@ -353,8 +331,9 @@ class EstimatorNode(Node):
 
     def _add_lost(self, status: StatusBuilder, side: Side) -> int:
         """``<side> lost in transport``: what DDS dropped before we could take it (overload)."""
-        name, lost = _SIDES[side], self._gaps[side].lost
-        publishers = self.count_publishers(self._subscriptions_in[side].topic_name)
+        stream = self._inputs.streams[side]
+        name, lost = _SIDES[side], stream.gaps.lost
+        publishers = self.count_publishers(stream.subscription.topic_name)
         if publishers > 1:
             status.add(f"{name} lost in transport", f"unknown ({publishers} publishers)")
             return 0
@@ -423,6 +402,17 @@ _FLAG_LEVELS = (
 )
 
 
+def spin(node: EstimatorNode) -> int:
+    """Spin the node on a :class:`~msg_tools.executor.DrainingExecutor` that drains its inputs."""
+    executor = DrainingExecutor(context=node.context)
+    executor.add_drain(node.input_subscriptions, node.drain_inputs)
+    try:
+        rclpy.spin(node, executor)
+    finally:
+        executor.shutdown()
+    return 0
+
+
 def main(args: list[str] | None = None) -> int:
     """Entry point of ``ros2 run kinematic_estimator estimator_node``."""
     return run_node(
@@ -433,6 +423,7 @@ def main(args: list[str] | None = None) -> int:
         epilog="Parameters: " + ", ".join(spec.name for spec in PARAMETERS),
         args=args,
         startup_errors=(StartupError, ParameterFileError),
+        run=spin,
     )
 
 

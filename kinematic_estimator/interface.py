@@ -69,11 +69,13 @@ TACTILE_TYPES = {"angle": "sensor_msgs/msg/JointState", "point": "geometry_msgs/
 LEFT_OFFSET_TOPIC = "arms/left_offset"
 LEFT_OFFSET_TYPE = "geometry_msgs/msg/PointStamped"
 
-#: Sensor-data QoS (best effort, volatile), with room for a burst of 1 kHz samples while the node is
-#: busy (0.1 s: deeper would let the outputs fall further behind the measurements when it is
-#: overloaded; what DDS drops beyond it is counted from the publishers' sequence numbers).
+#: Sensor-data QoS (best effort, volatile), with room for 1 s of 1 kHz samples: the node takes its
+#: whole queue on every wake, so depth costs nothing until it is held up (descheduled on a loaded
+#: computer, a parameter change), and then lets it catch up instead of losing samples; what DDS
+#: drops beyond it is counted from the publishers' sequence numbers. Overridable per topic with
+#: ``qos_overrides./<topic>.subscription.*``.
 INPUT_QOS = QoSProfile(
-    depth=100,
+    depth=1000,
     reliability=qos_profile_sensor_data.reliability,
     durability=qos_profile_sensor_data.durability,
     history=qos_profile_sensor_data.history,

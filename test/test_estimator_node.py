@@ -8,8 +8,6 @@ node's path to its numbers -- messages, pairing, filtering, the pipeline -- is i
 from __future__ import annotations
 
 import math
-import time
-from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -31,12 +29,14 @@ from kinematic_estimator.interface import (
     DIAGNOSTICS_TOPIC,
     JOINT_NAMES,
     LEFT_OFFSET_TOPIC,
+    LEFT_OFFSET_TYPE,
     PASSIVE_JOINT_TOPIC,
     RESET_SERVICE,
+    TACTILE_TYPES,
     absolute,
 )
 from kinematic_estimator.offline.synth import Scenario, SineTerm, ground_truth, tactile_topics, trajectory
-from ros_harness import Probe, ros_args, start_node
+from ros_harness import Feeder, Probe, reliable_inputs, ros_args, start_node
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow, pytest.mark.usefixtures("ros_context")]
 
@@ -45,20 +45,26 @@ CONFIG = estimator_config(default_values())
 
 
 class Feed:
-    """Publishes a trajectory's samples to the node's tactile inputs, paced in real time."""
+    """A trajectory's samples sent to the node's inputs from a feeder process (``test/feeder.py``),
+    paced in real time, and the node's outputs collected by the probe.
 
-    def __init__(self, probe: Probe, mode: str = "angle", offset: bool = False) -> None:
-        self.probe = probe
-        self.mode = mode
-        msg_type = JointState if mode == "angle" else PointStamped
-        self.pubs = [probe.publisher(msg_type, topic) for topic in tactile_topics(mode)]
-        self.offset_pub = probe.publisher(PointStamped, absolute(LEFT_OFFSET_TOPIC)) if offset else None
+    Build the timeline with :meth:`samples`, :meth:`message` / :meth:`send` and :meth:`sync`, then
+    :meth:`run` it. The feeder's publishers are reliable; whether the node's inputs are is the
+    node's QoS (default: sensor data, best effort; :func:`reliable_inputs`: reliable, keep all).
+    """
+
+    def __init__(self, probe: Probe, tmp_path: Path, mode: str = "angle", offset: bool = False) -> None:
+        self.probe, self.tmp_path, self.mode = probe, tmp_path, mode
+        self.topics = [(topic, TACTILE_TYPES[mode], True) for topic in tactile_topics(mode)]
+        if offset:
+            self.topics.append((absolute(LEFT_OFFSET_TOPIC), LEFT_OFFSET_TYPE, True))
+        self.events: list[tuple] = []
+        self.time_s = 0.0
         self.configs = probe.subscribe(JointTrajectory, absolute(CONFIGURATION_TOPIC))
         self.joints = probe.subscribe(MultiDOFJointTrajectory, absolute(PASSIVE_JOINT_TOPIC))
         self.diagnostics = probe.subscribe(DiagnosticArray, DIAGNOSTICS_TOPIC)
-        probe.wait_matched(self.pubs + ([self.offset_pub] if self.offset_pub else []))
         probe.wait_for_publisher(absolute(CONFIGURATION_TOPIC))
-        probe.spin_for(0.5)  # discovery is seen from both ends at slightly different times
+        self._runs = 0
 
     def message(self, side: int, stamp_ns: int, angle: float):
         header = Header(stamp=ns_to_stamp(stamp_ns))
@@ -67,25 +73,46 @@ class Feed:
         r = CONFIG.geometry.arm_radius_m
         return PointStamped(header=header, point=Point(x=r * math.cos(angle), y=r * math.sin(angle)))
 
-    def publish(self, stamps_ns, angles, rate_hz: float, offsets=None, skip: Callable[[int, int], bool] | None = None):
-        """Publish sample i of both sides at i / rate_hz; ``skip(i, side)`` leaves a message out."""
-        start = time.monotonic()
+    def send(self, side: int, msg) -> None:
+        """One message on input ``side`` (0 right, 1 left, 2 arm offset), now on the timeline."""
+        self.events.append((self.time_s, side, msg))
+
+    def sync(self, label: str) -> None:
+        """A point where the feeder waits for the test (see :meth:`run`)."""
+        self.events.append((self.time_s, "sync", label))
+
+    def samples(self, stamps_ns, angles, rate_hz: float, offsets=None, skip=None, sync_after=()) -> None:
+        """Sample i of both sides (and the offset) at i / rate_hz after the current end of the timeline;
+        ``skip(i, side)`` leaves a message out; a sync point after each sample in ``sync_after``."""
+        start = self.time_s
         for i in range(len(stamps_ns)):
-            if self.offset_pub is not None and offsets is not None:
-                self.offset_pub.publish(
-                    PointStamped(
-                        header=Header(stamp=ns_to_stamp(int(stamps_ns[i]))),
-                        point=Point(x=float(offsets[i][0]), y=float(offsets[i][1])),
-                    )
-                )
+            self.time_s = start + i / rate_hz
+            stamp = int(stamps_ns[i])
+            if offsets is not None:
+                point = Point(x=float(offsets[i][0]), y=float(offsets[i][1]))
+                self.send(2, PointStamped(header=Header(stamp=ns_to_stamp(stamp)), point=point))
             for side in range(2):
                 if skip is None or not skip(i, side):
-                    self.pubs[side].publish(self.message(side, int(stamps_ns[i]), float(angles[i][side])))
-            for _ in range(4):  # keep up with outputs and diagnostics as they come
-                self.probe.executor.spin_once(timeout_sec=0)
-            delay = start + (i + 1) / rate_hz - time.monotonic()
-            if delay > 0:
-                time.sleep(delay)
+                    self.send(side, self.message(side, stamp, float(angles[i][side])))
+            if i in sync_after:
+                self.sync(str(i))
+        self.time_s = start + len(stamps_ns) / rate_hz
+
+    def run(self, on_sync=None, keep_gaps: bool = False) -> float:
+        """Send the timeline (the probe collects meanwhile); returns the most a message was late (ms)."""
+        self._runs += 1
+        feeder = Feeder(self.probe, self.tmp_path / f"plan_{self._runs}.pkl", self.topics, self.events, keep_gaps)
+        try:
+            feeder.wait_ready()
+            return feeder.run(on_sync)
+        finally:
+            feeder.close()
+            self.events, self.time_s = [], 0.0
+
+    def publish(self, stamps_ns, angles, rate_hz: float, offsets=None) -> None:
+        """:meth:`samples`, then :meth:`run`."""
+        self.samples(stamps_ns, angles, rate_hz, offsets)
+        self.run()
 
     def wait_outputs(self, count: int, timeout_s: float = 10.0) -> bool:
         return self.probe.spin_until(lambda: len(self.configs) >= count, timeout_s)
@@ -96,6 +123,27 @@ class Feed:
                 if status.name.endswith(f": {task}"):
                     return status
         return None
+
+    def status_after(self, task: str, right: int, left: int, timeout_s: float = 15.0) -> DiagnosticStatus:
+        """``task``'s status in the first /diagnostics published after the node had received at least
+        ``right`` and ``left`` tactile messages (it says what the node knew then, whatever the timing)."""
+        seen = 0
+        found: list[DiagnosticStatus] = []
+
+        def arrived() -> bool:
+            nonlocal seen
+            while seen < len(self.diagnostics):
+                array = self.diagnostics[seen]
+                seen += 1
+                statuses = {s.name.split(": ", 1)[1]: s for s in array.status}
+                pairing = values(statuses["pairing"])
+                if int(pairing["received_right"]) >= right and int(pairing["received_left"]) >= left:
+                    found.append(statuses[task])
+                    return True
+            return False
+
+        assert self.probe.spin_until(arrived, timeout_s), f"no /diagnostics after {right}, {left} messages"
+        return found[0]
 
 
 def values(status: DiagnosticStatus) -> dict[str, str]:
@@ -153,8 +201,10 @@ def test_outputs_match_truth_and_every_pair_comes_out(probe: Probe, rate_hz: flo
     sc = scenario(rate_hz=rate_hz, duration_s=3.0 if rate_hz == 100.0 else 2.0)
     traj = trajectory(sc, CONFIG.geometry.left_arm_offset_m)
     truth = ground_truth(traj, CONFIG)
+    # The node's default input QoS (sensor data: best effort): the feeder paces itself in its own
+    # process and the node drains its queues, so nothing is dropped however the machine is loaded.
     with start_node(NODE, ros_args({"publish_markers": False}), tmp_path / "node.log"):
-        feed = Feed(probe)
+        feed = Feed(probe, tmp_path)
         feed.publish(traj.stamps_ns, traj.measured, rate_hz)
         assert feed.wait_outputs(len(traj.stamps_ns)), f"{len(feed.configs)} of {len(traj.stamps_ns)} out"
         probe.spin_for(0.3)
@@ -181,15 +231,15 @@ def test_outputs_match_truth_and_every_pair_comes_out(probe: Probe, rate_hz: flo
 def test_jittered_streams_pair_completely(probe: Probe, tmp_path: Path) -> None:
     sc = scenario(jitter_s=0.0008, duration_s=2.0)
     traj = trajectory(sc, CONFIG.geometry.left_arm_offset_m)
-    with start_node(NODE, ros_args({"sync.slop_s": 0.002}), tmp_path / "node.log"):
-        feed = Feed(probe)
-        start = time.monotonic()
+    with start_node(NODE, ros_args({"sync.slop_s": 0.002, **reliable_inputs()}), tmp_path / "node.log"):
+        feed = Feed(probe, tmp_path)
         for i in range(len(traj.stamps_ns)):
+            feed.time_s = i / sc.rate_hz
             for side in sorted(range(2), key=lambda s: traj.measured_stamps_ns[i, s]):
-                feed.pubs[side].publish(
-                    feed.message(side, int(traj.measured_stamps_ns[i, side]), float(traj.measured[i, side]))
+                feed.send(
+                    side, feed.message(side, int(traj.measured_stamps_ns[i, side]), float(traj.measured[i, side]))
                 )
-            time.sleep(max(0.0, start + (i + 1) / sc.rate_hz - time.monotonic()))
+        feed.run()
         assert feed.wait_outputs(len(traj.stamps_ns))
     stamps = [stamp_to_ns(m.header.stamp) for m in feed.configs]
     assert stamps == traj.stamps_ns.tolist()  # the pair's time is the later of its two stamps
@@ -199,18 +249,25 @@ def test_stale_stream_then_recovery(probe: Probe, tmp_path: Path) -> None:
     sc = scenario(duration_s=4.0)
     traj = trajectory(sc, CONFIG.geometry.left_arm_offset_m)
     stall = range(100, 250)  # the left sensor is silent for 1.5 s
-    params = {"stale_timeout_s": 0.5, "diagnostics_period_s": 0.2}
+    params = {"stale_timeout_s": 0.5, "diagnostics_period_s": 0.2, **reliable_inputs()}
     with start_node(NODE, ros_args(params), tmp_path / "node.log"):
-        feed = Feed(probe)
+        feed = Feed(probe, tmp_path)
         seen_stale = []
 
-        def skip(i: int, side: int) -> bool:
-            if side == 0 and i in (200, 399):
-                status = feed.latest_status("tactile inputs")
-                seen_stale.append(status is not None and status.level == DiagnosticStatus.STALE)
-            return side == 1 and i in stall
+        def check(label: str) -> None:  # the diagnostics once the node had sample 200 (stalled), 399 (flowing)
+            i = int(label)
+            received = [i + 1, i + 1 - len([k for k in stall if k <= i])]
+            status = feed.status_after("tactile inputs", *received)
+            seen_stale.append(status.level == DiagnosticStatus.STALE and "left input stale" in status.message)
 
-        feed.publish(traj.stamps_ns, traj.measured, sc.rate_hz, skip=skip)
+        feed.samples(
+            traj.stamps_ns,
+            traj.measured,
+            sc.rate_hz,
+            skip=lambda i, side: side == 1 and i in stall,
+            sync_after=(200, 399),
+        )
+        feed.run(check, keep_gaps=True)  # the 1.5 s silence is never shortened
         feed.wait_outputs(len(traj.stamps_ns) - len(stall))
         probe.spin_for(0.5)
     assert seen_stale == [True, False]
@@ -226,13 +283,13 @@ def test_nan_duplicate_out_of_order_are_rejected_and_counted(probe: Probe, tmp_p
     traj = trajectory(sc, CONFIG.geometry.left_arm_offset_m)
     angles = traj.measured.copy()
     angles[50, 0] = math.nan
-    with start_node(NODE, ros_args({"diagnostics_period_s": 0.2}), tmp_path / "node.log"):
-        feed = Feed(probe)
-        feed.publish(traj.stamps_ns[:100], angles[:100], sc.rate_hz)
-        right = feed.pubs[0]
-        right.publish(feed.message(0, int(traj.stamps_ns[99]), 2.0))  # duplicate stamp
-        right.publish(feed.message(0, int(traj.stamps_ns[90]), 2.0))  # out of order (newest is 99)
-        feed.publish(traj.stamps_ns[100:], angles[100:], sc.rate_hz)
+    with start_node(NODE, ros_args({"diagnostics_period_s": 0.2, **reliable_inputs()}), tmp_path / "node.log"):
+        feed = Feed(probe, tmp_path)
+        feed.samples(traj.stamps_ns[:100], angles[:100], sc.rate_hz)
+        feed.send(0, feed.message(0, int(traj.stamps_ns[99]), 2.0))  # duplicate stamp
+        feed.send(0, feed.message(0, int(traj.stamps_ns[90]), 2.0))  # out of order (newest is 99)
+        feed.samples(traj.stamps_ns[100:], angles[100:], sc.rate_hz)
+        feed.run()
         feed.wait_outputs(len(traj.stamps_ns) - 1)
         probe.spin_for(0.5)
     out = [stamp_to_ns(m.header.stamp) for m in feed.configs]
@@ -251,18 +308,16 @@ def test_singular_passage_publishes_nothing_and_says_why(probe: Probe, tmp_path:
     stamps = (10**9 + np.round(t * 1e9)).astype(np.int64)
     angles = np.stack([1.5 + 0.2 * t, 1.7 - 0.2 * t], axis=-1)
     margin = np.abs(np.sin(angles[:, 0] - angles[:, 1]))
-    params = {"diagnostics_period_s": 0.1, "singularity_threshold": 0.05}
+    params = {"diagnostics_period_s": 0.1, "singularity_threshold": 0.05, **reliable_inputs()}
     with start_node(NODE, ros_args(params), tmp_path / "node.log"):
-        feed = Feed(probe)
+        feed = Feed(probe, tmp_path)
         levels = []
 
-        def skip(i: int, side: int) -> bool:
-            if side == 0 and i in (50, 99):
-                status = feed.latest_status("geometry")
-                levels.append(status.level if status else None)
-            return False
+        def check(label: str) -> None:  # the diagnostics once the node had sample 50 (singular), 99 (clear)
+            levels.append(feed.status_after("geometry", int(label) + 1, int(label) + 1).level)
 
-        feed.publish(stamps, angles, 100.0, skip=skip)
+        feed.samples(stamps, angles, 100.0, sync_after=(50, 99))
+        feed.run(check)
         feed.wait_outputs(int(np.sum(margin >= 0.05)), timeout_s=3.0)
         probe.spin_for(0.3)
     out = {stamp_to_ns(m.header.stamp) for m in feed.configs}
@@ -278,8 +333,9 @@ def test_slip_off_is_published_with_a_warning(probe: Probe, tmp_path: Path) -> N
     traj = trajectory(sc, CONFIG.geometry.left_arm_offset_m)
     truth = ground_truth(traj, CONFIG)
     a1 = float(truth.l[:, 0].min()) - 0.01  # link 1 shorter than its contact distance: slipping off
-    with start_node(NODE, ros_args({"link_lengths": f"[{a1}, 0.8]", "diagnostics_period_s": 0.2}), tmp_path / "n"):
-        feed = Feed(probe)
+    params = {"link_lengths": f"[{a1}, 0.8]", "diagnostics_period_s": 0.2, **reliable_inputs()}
+    with start_node(NODE, ros_args(params), tmp_path / "n"):
+        feed = Feed(probe, tmp_path)
         feed.publish(traj.stamps_ns, traj.measured, sc.rate_hz)
         feed.wait_outputs(len(traj.stamps_ns))
         probe.spin_for(0.5)
@@ -293,10 +349,13 @@ def test_time_jump_backwards_resets_and_continues(probe: Probe, tmp_path: Path) 
     sc = scenario(duration_s=1.0)
     traj = trajectory(sc, CONFIG.geometry.left_arm_offset_m)
     later = traj.stamps_ns + 100 * 10**9  # first a run at t = 101 s, then the bag "loops" back to 1 s
-    with start_node(NODE, ros_args({"diagnostics_period_s": 0.2}), tmp_path / "node.log") as process:
-        feed = Feed(probe)
-        feed.publish(later, traj.measured, sc.rate_hz)
-        feed.publish(traj.stamps_ns, traj.measured, sc.rate_hz)
+    with start_node(
+        NODE, ros_args({"diagnostics_period_s": 0.2, **reliable_inputs()}), tmp_path / "node.log"
+    ) as process:
+        feed = Feed(probe, tmp_path)
+        feed.samples(later, traj.measured, sc.rate_hz)
+        feed.samples(traj.stamps_ns, traj.measured, sc.rate_hz)
+        feed.run()
         feed.wait_outputs(2 * len(traj.stamps_ns) - 1)
         probe.spin_for(0.5)
     del process
@@ -336,8 +395,8 @@ def test_contact_point_input_mode(probe: Probe, tmp_path: Path) -> None:
     sc = scenario(duration_s=2.0)
     traj = trajectory(sc, CONFIG.geometry.left_arm_offset_m)
     truth = ground_truth(traj, CONFIG)
-    with start_node(NODE, ros_args({"input_mode": "point"}), tmp_path / "node.log"):
-        feed = Feed(probe, mode="point")
+    with start_node(NODE, ros_args({"input_mode": "point", **reliable_inputs()}), tmp_path / "node.log"):
+        feed = Feed(probe, tmp_path, mode="point")
         feed.publish(traj.stamps_ns, traj.measured, sc.rate_hz)
         assert feed.wait_outputs(len(traj.stamps_ns))
     assert_matches_truth(feed.configs, traj, truth)
@@ -352,8 +411,8 @@ def test_moving_arms_enter_the_rates(probe: Probe, tmp_path: Path) -> None:
         trajectory(scenario(duration_s=2.5), CONFIG.geometry.left_arm_offset_m), CONFIG
     )  # what ignoring the motion would give
     assert np.abs(truth.l_rate - fixed.l_rate).max() > 0.05, "the test motion must matter"
-    with start_node(NODE, ros_args({"left_arm_offset_source": "topic"}), tmp_path / "node.log"):
-        feed = Feed(probe, offset=True)
+    with start_node(NODE, ros_args({"left_arm_offset_source": "topic", **reliable_inputs()}), tmp_path / "node.log"):
+        feed = Feed(probe, tmp_path, offset=True)
         feed.publish(traj.stamps_ns, traj.measured, sc.rate_hz, offsets=traj.offset)
         assert feed.wait_outputs(len(traj.stamps_ns) - 2)
     assert_matches_truth(feed.configs, traj, truth, warmup_s=0.5, tol=(2e-4, 3e-2, 0.8))

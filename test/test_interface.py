@@ -42,7 +42,7 @@ def test_types_and_joint_names_are_the_documented_ones() -> None:
 def test_qos_is_sensor_data_in_and_reliable_keep_last_out() -> None:
     assert i.INPUT_QOS.reliability == ReliabilityPolicy.BEST_EFFORT
     assert i.INPUT_QOS.durability == DurabilityPolicy.VOLATILE
-    assert (i.INPUT_QOS.history, i.INPUT_QOS.depth) == (HistoryPolicy.KEEP_LAST, 100)
+    assert (i.INPUT_QOS.history, i.INPUT_QOS.depth) == (HistoryPolicy.KEEP_LAST, 1000)  # 1 s at 1 kHz, drained
     assert i.OUTPUT_QOS.reliability == ReliabilityPolicy.RELIABLE
     assert (i.OUTPUT_QOS.history, i.OUTPUT_QOS.depth) == (HistoryPolicy.KEEP_LAST, 1000)
 

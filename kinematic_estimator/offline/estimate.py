@@ -12,7 +12,7 @@ the output unchanged, so ``msg_tools evaluate`` can compare both in one bag.
 
 The outputs are the messages :class:`~kinematic_estimator.conversions.EstimateMessages` builds,
 serialised straight from the numbers by
-:class:`~kinematic_estimator.offline.output_encoder.OutputEncoder`.
+:class:`~kinematic_estimator.output_encoder.OutputEncoder`.
 """
 
 from __future__ import annotations
@@ -40,8 +40,8 @@ from kinematic_estimator.interface import (
     TACTILE_TYPES,
     absolute,
 )
-from kinematic_estimator.offline.output_encoder import OutputEncoder
 from kinematic_estimator.offline.synth import tactile_topics
+from kinematic_estimator.output_encoder import OutputEncoder
 from msg_tools.bag import BagReader, BagWriter, RawMessage, decode_message
 from msg_tools.errors import BagError
 from msg_tools.typesupport import get_message_class

@@ -1,11 +1,13 @@
-"""The estimator's output messages serialised straight from the numbers (``msg_tools estimate``).
+"""The estimator's output messages serialised straight from the numbers, for the node and offline.
 
 :class:`OutputEncoder` gives the bytes of the messages
 :class:`~kinematic_estimator.conversions.EstimateMessages` builds for an estimate: building the
 rclpy messages and serialising them (:func:`msg_tools.typesupport.serialize`) took about 70 % of
-an offline run; packing the numbers into each message's fixed XCDR1 layout writes the same bytes
-in a few microseconds per estimate. It proves it on the first message of each shape and on every
-4096th (on a difference it warns and takes the exact path from then on).
+an offline run and most of the node's own work per pair; packing the numbers into each message's
+fixed XCDR1 layout writes the same bytes in a few microseconds per estimate. ``estimator_node``
+publishes them as they are (``Publisher.publish(bytes)``), ``msg_tools estimate`` writes them to
+its bag. It proves them on the first message of each shape and on every 4096th (on a difference it
+warns and takes the exact path from then on).
 """
 
 from __future__ import annotations
@@ -183,7 +185,7 @@ class _RepeatedLayoutSerializer:
             layout = None
         if layout is None or typesupport.apply_layout(data, layout) != exact:
             self._shortcut = False
-            warnings.warn("estimate: marker serialisation shortcut disagrees; using serialize()", RuntimeWarning, 2)
+            warnings.warn("OutputEncoder: marker shortcut disagrees; using serialize()", RuntimeWarning, 2)
         else:
             self._layouts[len(data)] = layout
         return exact
@@ -277,7 +279,7 @@ class OutputEncoder:
             return packed
         self._exact = True
         warnings.warn(
-            f"estimate: packed output at {estimate.stamp_ns} ns differs from the exact serialisation; "
+            f"OutputEncoder: packed output at {estimate.stamp_ns} ns differs from the exact serialisation; "
             "using the exact (slower) path from here on",
             RuntimeWarning,
             stacklevel=3,
