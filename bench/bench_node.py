@@ -47,7 +47,7 @@ from msg_tools.processes import stop_process
 
 __all__ = ["HEADER", "RateResult", "default_anchor", "main", "run"]
 
-HEADER = "== 1. Node cost, delivery and latency: estimator_node against the minimal relay (DDS, loopback) =="
+HEADER = "== 1. Node throughput and latency: estimator_node against the minimal relay (DDS, loopback; CPU per pair) =="
 RATES_HZ = (100.0, 1000.0, 2000.0, 5000.0, 10000.0)
 QUICK_RATES_HZ = (1000.0,)
 SECONDS_PER_RATE, QUICK_SECONDS = 3.0, 0.3

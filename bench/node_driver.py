@@ -32,6 +32,7 @@ Both clocks are CLOCK_MONOTONIC, system-wide on Linux, so the two processes' tim
 from __future__ import annotations
 
 import argparse
+import contextlib
 import cProfile
 import json
 import queue
@@ -44,6 +45,7 @@ from dataclasses import dataclass
 
 import rclpy
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
+from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, qos_profile_sensor_data
 from rclpy.serialization import serialize_message
@@ -198,8 +200,13 @@ def _send(_args: argparse.Namespace) -> int:
             else:
                 _answer({"error": f"unknown command {line!r}"})
     finally:
-        rclpy.try_shutdown()
+        _shutdown()
     return 0
+
+
+def _shutdown() -> None:
+    with contextlib.suppress(Exception):  # SIGINT: rclpy's handler may have shut the context down meanwhile
+        rclpy.try_shutdown()
 
 
 # -- receiver -------------------------------------------------------------------------------
@@ -251,7 +258,7 @@ def _receive(_args: argparse.Namespace) -> int:
             else:
                 _answer({"error": f"unknown command {line!r}"})
     finally:
-        rclpy.try_shutdown()
+        _shutdown()
     return 0
 
 
@@ -318,7 +325,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return {"send": _send, "receive": _receive, "costs": _costs}[args.role](args)
-    except KeyboardInterrupt:  # the benchmark ends us with SIGINT
+    except (KeyboardInterrupt, ExternalShutdownException):  # the benchmark ends us with SIGINT
         return 0
 
 

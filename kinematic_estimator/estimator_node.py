@@ -166,7 +166,9 @@ class EstimatorNode(Node):
         subscriptions = tuple(
             self._input(index, msg, topic) for index, (topic, msg) in enumerate(zip(*inputs, strict=True))
         )
-        self._inputs = InputStage(subscriptions, mode, self._pipeline, self.get_clock(), self._count_reject, self._warn)
+        self._inputs = InputStage(
+            subscriptions, mode, self._pipeline, self.get_clock(), self._count_reject, self._warn, self._publish
+        )
         self._publishers_out = {
             CONFIGURATION_TOPIC: self._publisher(JointTrajectory, CONFIGURATION_TOPIC),
             PASSIVE_JOINT_TOPIC: self._publisher(MultiDOFJointTrajectory, PASSIVE_JOINT_TOPIC),
@@ -209,12 +211,12 @@ class EstimatorNode(Node):
 
     def drain_inputs(self) -> None:
         """Take and use every queued input message; publish what became due."""
-        self._publish(self._inputs.drain())
+        self._inputs.drain()
 
     def on_input_message(self, index: int, data: bytes, info: dict[str, Any]) -> None:
         """Input ``index`` (0 right, 1 left, 2 arm offset) from an executor that calls subscription
         callbacks: use this message, then everything queued behind it."""
-        self._publish(self._inputs.take_one(index, data, info))
+        self._inputs.take_one(index, data, info)
         self.drain_inputs()
 
     def _warn(self, text: str, throttle: bool) -> None:

@@ -3,11 +3,14 @@
 ``estimator_node`` subscribes to its inputs raw (CDR bytes) and, on each wake, calls
 :meth:`InputStage.drain`: it takes every message queued on the two tactile subscriptions and the
 arm-offset subscription (``take_message`` until empty), reads the few fields it needs straight from
-the bytes (:mod:`msg_tools.cdr_fields`, proven against rclpy's deserialisation), and feeds
-them to the pipeline merged in stamp order, each stream keeping its own order. So a burst -- the
-node was descheduled for a while, or a sender held one stream back -- reaches the pairing the way the
-sensors sampled it, and cannot overflow one input's pairing queue while the other's messages wait
-behind it; and the executor's cost of a wake is paid once for everything queued.
+the bytes (:mod:`msg_tools.cdr_fields`, proven against rclpy's deserialisation), and feeds them to
+the pipeline merged in the order they arrived (DDS's reception time of each message), each stream
+keeping its own order. So a backlog -- the node was descheduled for a while -- reaches the pairing
+interleaved as it was sent, and cannot overflow one input's pairing queue while the other's
+messages wait behind it, as taking one stream's queue and then the other's would; and the
+executor's cost of a wake is paid once for everything queued. (Arrival order, not stamp order: at
+a replayed bag's loop, or after an out-of-order message, the stamps go back on one stream while the
+other still has older ones queued, and stamp order would pull the jump in front of them.)
 
 Per message it keeps what the diagnostics report: receipt time and rate per stream, publication
 sequence gaps (``lost in transport``), the stamp delay, and every rejection by reason. The checks
@@ -39,6 +42,12 @@ __all__ = ["STREAM_NAMES", "InputStage", "Stream", "future_text"]
 #: Stream index -> name, as the diagnostics and log lines say it: right, left (the tactile sides), offset.
 STREAM_NAMES = (*SIDES, LEFT_OFFSET_TOPIC)
 _OFFSET = 2
+#: One message read: (stamp ns, stream index, value, value, DDS reception time ns or 0).
+_Item = tuple[int, int, float | None, float | None, int]
+
+
+def _arrival(item: _Item) -> int:
+    return item[4]
 
 
 @dataclass
@@ -62,7 +71,10 @@ class InputStage:
         pipeline: the pipeline fed; its configuration is read per drain (parameters may change).
         clock: the node's clock (``use_sim_time``: /clock).
         reject: ``reject(reason, log line)``: count and log a refused input.
-        warn: ``warn(text)``: a throttled warning (pairing rejections, time jumps).
+        warn: ``warn(text, throttled)``: a warning (pairing rejections throttled, time jumps not).
+        use: ``use(samples)``: what one input message made due, at once -- before the next message,
+            which may reset the pipeline (a time jump, the arm offset going live) and with it the
+            sliding reference those samples' estimates are solved against.
     """
 
     def __init__(
@@ -73,6 +85,7 @@ class InputStage:
         clock: Clock,
         reject: Callable[[str, str], None],
         warn: Callable[[str, bool], None],
+        use: Callable[[list[FilteredSample]], None],
     ) -> None:
         tactile = cdr_fields.joint_state_fields if input_mode == "angle" else cdr_fields.point_stamped_fields
         readers = (tactile(), tactile(), cdr_fields.point_stamped_fields())
@@ -82,33 +95,36 @@ class InputStage:
         self._clock = clock
         self._reject = reject
         self._warn = warn
+        self._use_samples = use
         self._last_accepted_ns: dict[str, int] = {}  # by stream kind, for the future-stamp check
 
     # -- taking ----------------------------------------------------------------------------
-    def drain(self) -> list[FilteredSample]:
-        """Take every queued message of every input; return the samples that became due."""
+    def drain(self) -> None:
+        """Take every queued message of every input and use them, in the order they arrived."""
         batches = [self._take(index) for index in range(3)]
         nonempty = [b for b in batches if b]
         if not nonempty:
-            return []
+            return
         now_ns = self._clock.now().nanoseconds
         for stream, batch in zip(self.streams, batches, strict=True):
             if batch:
                 stream.last_receipt_ns = now_ns
-        items = nonempty[0] if len(nonempty) == 1 else heapq.merge(*nonempty)
-        samples: list[FilteredSample] = []
+        items = nonempty[0] if len(nonempty) == 1 else heapq.merge(*nonempty, key=_arrival)
+        use = self._use_samples
         for item in items:
-            samples.extend(self._use(item, now_ns))
-        return samples
+            samples = self._use(item, now_ns)
+            if samples:
+                use(samples)
 
-    def take_one(self, index: int, data: bytes, info: dict[str, Any]) -> list[FilteredSample]:
+    def take_one(self, index: int, data: bytes, info: dict[str, Any]) -> None:
         """Use one message already taken (by an executor that calls the subscription's callback)."""
         item = self._read(index, data, info)
         self.streams[index].last_receipt_ns = now_ns = self._clock.now().nanoseconds
-        return [] if item is None else self._use(item, now_ns)
+        if item is not None and (samples := self._use(item, now_ns)):
+            self._use_samples(samples)
 
-    def _take(self, index: int) -> list[tuple[int, int, float | None, float | None]]:
-        """Every message queued on one stream, read: (stamp ns, stream, value, value) each."""
+    def _take(self, index: int) -> list[_Item]:
+        """Every message queued on one stream, read."""
         stream = self.streams[index]
         subscription = stream.subscription
         out = []
@@ -121,7 +137,7 @@ class InputStage:
                     out.append(item)
         return out
 
-    def _read(self, index: int, data: bytes, info: dict[str, Any]) -> tuple | None:
+    def _read(self, index: int, data: bytes, info: dict[str, Any]) -> _Item | None:
         stream = self.streams[index]
         stream.gaps.see(info)
         stream.rate.event()
@@ -130,11 +146,11 @@ class InputStage:
         except MessageDecodeError as exc:
             self._reject("undecodable", f"{STREAM_NAMES[index]} input rejected: {exc}")
             return None
-        return stamp_ns, index, a, b
+        return stamp_ns, index, a, b, info.get("received_timestamp") or 0
 
     # -- using -----------------------------------------------------------------------------
-    def _use(self, item: tuple, now_ns: int) -> list[FilteredSample]:
-        stamp_ns, index, a, b = item
+    def _use(self, item: _Item, now_ns: int) -> list[FilteredSample]:
+        stamp_ns, index, a, b, _received_ns = item
         if index == _OFFSET:
             return self._use_offset(stamp_ns, a, b, now_ns)
         name = STREAM_NAMES[index]

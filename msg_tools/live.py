@@ -38,6 +38,7 @@ import yaml
 
 from msg_tools.bag import BagWriter
 from msg_tools.errors import UnknownMessageTypeError
+from msg_tools.executor import DrainingExecutor
 from msg_tools.transport import SequenceGaps
 from msg_tools.typesupport import get_message_class, message_definition, normalize_type_name
 from msg_tools.yaml_echo import get_field, message_to_csv_row, message_to_yaml
@@ -84,14 +85,13 @@ def _stop_on_signals() -> Iterator[threading.Event]:
 def _ros_node(name: str) -> Iterator[tuple[Any, Any]]:
     """(node, executor) in a private rclpy context, torn down at the end of the block."""
     import rclpy
-    from rclpy.executors import SingleThreadedExecutor
 
     context = rclpy.Context()
     rclpy.init(args=[], context=context)
     node = executor = None
     try:
         node = rclpy.create_node(name, context=context, start_parameter_services=False)
-        executor = SingleThreadedExecutor(context=context)
+        executor = DrainingExecutor(context=context)  # every queued message per wake: keeps up at kHz
         executor.add_node(node)
         yield node, executor
     finally:
@@ -306,6 +306,8 @@ def record(
         recorder.poll_graph()
         node.create_timer(GRAPH_POLL_S, recorder.poll_graph)
         _spin_while(executor, lambda: not stop.is_set() and not recorder.done and node.context.ok(), deadline)
+        if node.context.ok():
+            executor.spin_once(timeout_sec=0)  # what had reached us when told to stop goes in the bag too
     print(recorder.summary(Path(out_bag)), flush=True)
     return 0
 

@@ -97,8 +97,9 @@ def test_estimator_started_after_a_looping_replay_resets_at_every_jump(probe: Pr
     stamps = bag_of(tmp_path / "bag", duration_s=1.0)
     with start_node(REPLAY, replay_args(tmp_path / "bag", loop=True), tmp_path / "replay.log"):
         time.sleep(1.5)  # the replay is in its second loop before the estimator exists
-        with start_node(ESTIMATOR, estimator_args(), tmp_path / "estimator.log"):
-            with paused(probe):
+        with contextlib.ExitStack() as estimator:
+            with paused(probe):  # held mid-loop: the estimator gets no input before we hear it
+                estimator.enter_context(start_node(ESTIMATOR, estimator_args(), tmp_path / "estimator.log"))
                 est = Estimator(probe, publish=False)  # ... and we hear it from its first output on
             assert probe.spin_until(lambda: len(runs(est.configs)) >= 4, 15.0)
             last = est.settle(0.2)
