@@ -108,3 +108,14 @@ def test_live_outputs_agree_with_offline_estimate(tmp_path: Path) -> None:
                 ta, tb = a.transforms[0].translation, b.transforms[0].translation
                 np.testing.assert_allclose([ta.x, ta.y], [tb.x, tb.y], rtol=1e-9, atol=1e-12)
                 assert len(a.velocities) == len(b.velocities)
+
+
+def test_demo_never_replaces_a_folder_it_did_not_write(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from kinematic_estimator.offline.demo import main
+
+    mine = tmp_path / "notes"
+    mine.mkdir()
+    (mine / "thesis.tex").write_text("months of work")
+    assert main(["--out", str(mine)]) == 2
+    assert (mine / "thesis.tex").read_text() == "months of work"
+    assert "not replacing it" in capsys.readouterr().err

@@ -47,11 +47,13 @@ from msg_tools.stamps import stamp_to_ns
 __all__ = [
     "ERROR_BOUNDS",
     "OUTPUTS",
+    "READY_SUBSCRIBERS",
     "RECORDED",
     "TACTILE",
     "DemoSummary",
     "child_env",
     "estimator_args",
+    "is_demo_output",
     "main",
     "replay_args",
     "run_pipeline",
@@ -95,6 +97,20 @@ class DemoSummary:
     evaluation: Evaluation | None = None
     conclusions: list[str] = field(default_factory=list)
     failures: list[str] = field(default_factory=list)
+
+
+def is_demo_output(folder: Path) -> bool:
+    """True for a folder holding only what a demo run writes there (so it may be replaced)."""
+    if not folder.is_dir() or folder.is_symlink():
+        return False
+    for entry in folder.iterdir():
+        bag = entry.name in ("input", "recorded") and entry.is_dir() and not entry.is_symlink()
+        if bag and all(f.is_file() and (f.suffix == ".mcap" or f.name == "metadata.yaml") for f in entry.iterdir()):
+            continue
+        if entry.is_file() and (entry.suffix == ".log" or entry.name == "fig4.png"):
+            continue
+        return False
+    return True
 
 
 def child_env(domain_id: int) -> dict[str, str]:
@@ -274,12 +290,17 @@ def format_summary(summary: DemoSummary, out_dir: Path) -> str:
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="scripts/demo", description=__doc__.split("\n\n")[0])
-    parser.add_argument("--out", type=Path, default=Path("out") / "demo", help="output folder (replaced)")
+    parser.add_argument(
+        "--out", type=Path, default=Path("out") / "demo", help="output folder (a previous demo's is replaced)"
+    )
     parser.add_argument("--rate", type=float, default=1.0, help="replay speed factor")
     parser.add_argument("--domain-id", type=int, default=1 + os.getpid() % 100, help="ROS_DOMAIN_ID for the run")
     args = parser.parse_args(argv)
     started = time.monotonic()
     if args.out.exists():
+        if not is_demo_output(args.out):
+            print(f"[demo] {args.out} exists and is not a demo's output folder: not replacing it", file=sys.stderr)
+            return 2
         shutil.rmtree(args.out)
     args.out.mkdir(parents=True)
     env = child_env(args.domain_id)
