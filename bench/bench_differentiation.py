@@ -24,13 +24,13 @@ from __future__ import annotations
 import argparse
 import math
 import sys
-import time
 from collections.abc import Callable, Sequence
 from dataclasses import replace
 
 import numpy as np
 from numpy.typing import NDArray
 
+from bench.common import per_second
 from kinematic_estimator.core.differentiation import (
     MODELS,
     AngleFilter,
@@ -185,16 +185,6 @@ def _print_accuracy(rate_hz: float, noise_rad: float, rows: list) -> None:
         )
 
 
-def _per_second(fn: Callable[[], int], repeats: int = 3) -> float:
-    """Best rate (items/s) over repeats of fn, which returns how many items it processed."""
-    best = 0.0
-    for _ in range(repeats):
-        start = time.perf_counter()
-        count = fn()
-        best = max(best, count / (time.perf_counter() - start))
-    return best
-
-
 def _feeder(
     config: FilterConfig, times: list[int], values: list[float], rates: list[float] | None
 ) -> Callable[[], int]:
@@ -217,7 +207,7 @@ def _speed_update(times: list[int], values: list[float], rates: list[float]) -> 
         ("update(), estimate_noise", FilterConfig(estimate_noise=True), False),
         ("update(), constant_acceleration", FilterConfig(model="constant_acceleration"), False),
     ):
-        per_s = _per_second(_feeder(cfg, times, values, rates if with_rate else None))
+        per_s = per_second(_feeder(cfg, times, values, rates if with_rate else None))
         print(f"  {label:34s} {per_s:12,.0f} samples/s  {1e6 / per_s:7.2f} us/sample")
 
 
@@ -235,7 +225,7 @@ def _speed_state_at(times: list[int], values: list[float], calls: int) -> None:
         return run
 
     for label, offset in (("state_at(newest - 50 ms)", -50_000_000), ("state_at(newest + 0.3 ms)", 300_000)):
-        per_s = _per_second(query(times[-1] + offset))
+        per_s = per_second(query(times[-1] + offset))
         print(f"  {label:34s} {per_s:12,.0f} calls/s    {1e6 / per_s:7.2f} us/call")
 
 
@@ -244,7 +234,7 @@ def _speed_rts(size: int) -> None:
     for label, jitter in (("regular", 0), ("jittered +-10 %", 100_000)):
         t = np.arange(size, dtype=np.int64) * 1_000_000 + rng.integers(-jitter, jitter + 1, size)
         y = reference_signal(t * 1e-9)[:, 0] + rng.normal(0.0, 1e-3, size)
-        per_s = _per_second(lambda t=t, y=y: smooth_rts(t, y, FilterConfig()).shape[0], repeats=1)
+        per_s = per_second(lambda t=t, y=y: smooth_rts(t, y, FilterConfig()).shape[0], repeats=1)
         print(f"  smooth_rts, {size:,} samples, {label:15s} {per_s:10,.0f} samples/s  ({size / per_s:.2f} s)")
 
 

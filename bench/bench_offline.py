@@ -33,7 +33,17 @@ from pathlib import Path
 
 import numpy as np
 
-from bench.common import OUT_DIR, ROOT, child_env, cpu_seconds, domain_id, peak_rss_mb, print_table, stage_times
+from bench.common import (
+    OUT_DIR,
+    ROOT,
+    child_env,
+    cpu_seconds,
+    domain_id,
+    peak_rss_mb,
+    per_second,
+    print_table,
+    stage_times,
+)
 from kinematic_estimator.interface import JOINT_NAMES
 from kinematic_estimator.offline.synth import ARM_FRAMES, tactile_topics
 
@@ -226,16 +236,6 @@ def measure(kind: str, path: Path) -> dict[str, object]:
 # -- the core alone -------------------------------------------------------------------------
 
 
-def _best_rate(fn: Callable[[], int], repeats: int) -> float:
-    """Best items/s over ``repeats`` runs of fn (which returns the items it processed)."""
-    best = 0.0
-    for _ in range(repeats):
-        start = time.perf_counter()
-        count = fn()
-        best = max(best, count / (time.perf_counter() - start))
-    return best
-
-
 def core_speeds(quick: bool) -> list[tuple[str, float]]:
     """(what, items/s) for the kinematics, the pipeline and the output messages, no bag and no DDS."""
     from kinematic_estimator import conversions
@@ -256,7 +256,7 @@ def core_speeds(quick: bool) -> list[tuple[str, float]]:
         kinematics.solve(traj.theta, traj.theta_rate, traj.theta_accel, geometry, *ref, threshold)
         return n_batch
 
-    rows.append((f"kinematics.solve, N = {n_batch:.0e} (vectorised)", _best_rate(batch, 2)))
+    rows.append((f"kinematics.solve, N = {n_batch:.0e} (vectorised)", per_second(batch, 2)))
     lists = [a[:n_loop].tolist() for a in (traj.theta, traj.theta_rate, traj.theta_accel)]
     ref_lists = (ref[0].tolist(), ref[1].tolist())
 
@@ -265,7 +265,7 @@ def core_speeds(quick: bool) -> list[tuple[str, float]]:
             kinematics.solve_one(theta, rate, accel, geometry, *ref_lists, threshold)
         return n_loop
 
-    rows.append(("kinematics.solve_one, per sample", _best_rate(one_by_one, 2)))
+    rows.append(("kinematics.solve_one, per sample", per_second(one_by_one, 2)))
     inputs = [
         (side, int(traj.measured_stamps_ns[i, side]), float(traj.measured[i, side]))
         for i in range(n_loop)
@@ -288,8 +288,8 @@ def core_speeds(quick: bool) -> list[tuple[str, float]]:
 
         return feed
 
-    rows.append(("EstimatorPipeline: add_angle + solve in batches of 4096, per pair", _best_rate(pipeline(True), 2)))
-    rows.append(("EstimatorPipeline: add_angle + solve per pair (the node's path)", _best_rate(pipeline(False), 2)))
+    rows.append(("EstimatorPipeline: add_angle + solve in batches of 4096, per pair", per_second(pipeline(True), 2)))
+    rows.append(("EstimatorPipeline: add_angle + solve per pair (the node's path)", per_second(pipeline(False), 2)))
     p = EstimatorPipeline(config)
     estimates = [e for side, stamp, angle in inputs for e in p.solve(p.add_angle(side, stamp, angle)[1])][:20_000]
     builder = conversions.EstimateMessages("base", geometry, False)
@@ -300,7 +300,7 @@ def core_speeds(quick: bool) -> list[tuple[str, float]]:
                 serialize(msg)
         return len(estimates)
 
-    rows.append(("output messages: EstimateMessages.build + serialize, per estimate", _best_rate(messages, 1)))
+    rows.append(("output messages: EstimateMessages.build + serialize, per estimate", per_second(messages, 1)))
     rows += _encoder_speed(estimates, config)
     return rows
 
@@ -316,7 +316,7 @@ def _encoder_speed(estimates: list, config: object) -> list[tuple[str, float]]:
             encoder.encode(item)
         return len(estimates)
 
-    return [("output messages: OutputEncoder (direct CDR), per estimate", _best_rate(encode, 1))]
+    return [("output messages: OutputEncoder (direct CDR), per estimate", per_second(encode, 1))]
 
 
 # -- profile --------------------------------------------------------------------------------

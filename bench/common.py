@@ -11,6 +11,7 @@ import cProfile
 import os
 import pstats
 import sys
+import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
@@ -26,6 +27,7 @@ __all__ = [
     "domain_id",
     "format_table",
     "peak_rss_mb",
+    "per_second",
     "percentiles",
     "print_table",
     "stage_times",
@@ -63,6 +65,16 @@ def peak_rss_mb(pid: int | str = "self") -> float:
         if line.startswith("VmHWM:"):
             return int(line.split()[1]) / 1024.0
     raise RuntimeError(f"no VmHWM in /proc/{pid}/status")
+
+
+def per_second(fn: Callable[[], int], repeats: int = 3) -> float:
+    """Best rate (items/s) over ``repeats`` runs of fn, which returns how many items it processed."""
+    best = 0.0
+    for _ in range(repeats):
+        start = time.perf_counter()
+        count = fn()
+        best = max(best, count / (time.perf_counter() - start))
+    return best
 
 
 def percentiles(values: Sequence[float], points: Sequence[float]) -> list[float]:
