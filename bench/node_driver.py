@@ -6,8 +6,9 @@
     name set; angles from :func:`kinematic_estimator.offline.synth.trajectory`, noise 1e-3 rad). Commands on stdin,
     one JSON answer line each on stdout:
 
-    * ``match`` -- wait until both publishers are matched with exactly one subscription (the node
-      under test; the previous one gone), then settle: ``{"matched": true}``;
+    * ``match`` -- wait until both publishers have matched a subscription they had not matched
+      before (the node under test just started) and exactly one (the previous one gone), then
+      settle: ``{"matched": true}``;
     * ``send RATE PAIRS PID DRAIN_S`` -- publish PAIRS pairs paced at RATE Hz (``time.sleep`` to
       absolute deadlines; the messages are serialised beforehand, so a publish is one
       ``publish_raw``), wait DRAIN_S, and answer with the stamps, the monotonic time (ns) each
@@ -17,7 +18,7 @@
 ``python -m bench.node_driver receive``
     A raw, reliable subscription to ``/object/configuration`` on a
     :class:`~msg_tools.executor.DrainingExecutor` (a few microseconds a message).
-    ``match`` waits until exactly one publisher is matched; ``dump`` answers with the monotonic
+    ``match`` waits the same way for the new node's publisher; ``dump`` answers with the monotonic
     receipt time (ns) of every output by header stamp since the last dump.
 
 ``python -m bench.node_driver costs --pairs 5000``
@@ -139,18 +140,26 @@ class _Sender:
         self.node: Node = rclpy.create_node("bench_sender")
         self.executor = DrainingExecutor()
         self.executor.add_node(self.node)
-        self._matched = [0, 0]
+        self._matched = [(0, 0), (0, 0)]  # (current, total) per publisher
+        self._seen_total = [0, 0]
         self.publishers = [self._publisher(topic, i) for i, topic in enumerate(TACTILE_TOPICS)]
         self._next_stamp_ns = 1_000_000_000
         self._segments = 0
 
     def _publisher(self, topic: str, index: int):
-        callbacks = PublisherEventCallbacks(matched=lambda info: self._matched.__setitem__(index, info.current_count))
+        callbacks = PublisherEventCallbacks(
+            matched=lambda info: self._matched.__setitem__(index, (info.current_count, info.total_count))
+        )
         return self.node.create_publisher(JointState, topic, _SEND_QOS, event_callbacks=callbacks)
 
     def match(self) -> bool:
-        """Wait until both publishers are matched with exactly one subscription, then settle."""
-        ok = _spin_until(self.executor, lambda: self._matched == [1, 1], _MATCH_TIMEOUT_S)
+        """Wait until both publishers have a new match and exactly one, then settle."""
+
+        def new_node() -> bool:
+            return all(c == 1 and t > seen for (c, t), seen in zip(self._matched, self._seen_total, strict=True))
+
+        ok = _spin_until(self.executor, new_node, _MATCH_TIMEOUT_S)
+        self._seen_total = [total for _current, total in self._matched]
         _spin_until(self.executor, lambda: False, _SETTLE_S)
         return ok
 
@@ -219,8 +228,11 @@ class _Receiver:
         self.node: Node = rclpy.create_node("bench_receiver")
         self.stamps: list[int] = []
         self.received: list[int] = []
-        self.matched = 0
-        callbacks = SubscriptionEventCallbacks(matched=lambda info: setattr(self, "matched", info.current_count))
+        self.matched = (0, 0)  # (current, total)
+        self.seen_total = 0
+        callbacks = SubscriptionEventCallbacks(
+            matched=lambda info: setattr(self, "matched", (info.current_count, info.total_count))
+        )
         self.node.create_subscription(
             JointTrajectory, OUTPUT_TOPIC, self._on_message, _RECEIVE_QOS, event_callbacks=callbacks, raw=True
         )
@@ -249,7 +261,9 @@ def _receive(_args: argparse.Namespace) -> int:
             if line is None:
                 break
             if line == "match":
-                matched = _spin_until(executor, lambda: receiver.matched == 1, _MATCH_TIMEOUT_S)
+                new = lambda: receiver.matched[0] == 1 and receiver.matched[1] > receiver.seen_total  # noqa: E731
+                matched = _spin_until(executor, new, _MATCH_TIMEOUT_S)
+                receiver.seen_total = receiver.matched[1]
                 _answer({"matched": matched})
             elif line == "dump":
                 _spin_until(executor, lambda: False, 0.1)
