@@ -135,21 +135,20 @@ def test_killed_replay_and_killed_estimator_are_restarted_and_recover_clean(prob
         procs.start("r1", REPLAY, replay)
         assert est.wait_outputs(100, 15.0)  # 1 s: more than time_jump_threshold_s
         procs.kill("r1")  # the replay dies mid-stream...
-        probe.spin_for(0.3)
-        first_b = len(est.configs)
         procs.start("r2", REPLAY, replay)  # ... and starts again from the beginning of the bag
-        assert probe.spin_until(lambda: len(est.configs) >= first_b + 50, 15.0)
+        assert probe.spin_until(lambda: len(runs(est.configs)) == 2 and len(runs(est.configs)[1]) >= 50, 15.0)
         procs.kill("e1")  # the estimator dies mid-stream...
         probe.spin_for(0.3)
-        first_c, e1_last = len(est.configs), est.latest()
+        e1_last = est.latest()
         with paused(probe):  # ... and a new one takes over to the end of the bag
             procs.start("e2", ESTIMATOR, estimator_args())
             est.hear_new_node()
+            first_c = len(est.configs)  # e1's last outputs are in by now, and e2 has had no input yet
         assert probe.spin_until(lambda: procs.children["r2"].poll() is not None, 20.0)
         assert procs.children["r2"].returncode == 0
         probe.spin_for(1.0)
         e2_last = est.latest()
-    a, b, c = est.configs[:first_b], est.configs[first_b:first_c], est.configs[first_c:]
+    (a, b), c = runs(est.configs[:first_c]), est.configs[first_c:]  # e1's: split by the replay's jump back
     for part in (a, b, c):
         assert_consecutive(part, stamps)
         assert_clean_start(part)
