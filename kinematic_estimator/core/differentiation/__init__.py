@@ -18,6 +18,10 @@ above it):
 * :mod:`.kernels` -- the plain-float Kalman kernels (n = 3, 4) and the fixed-lag adjoint pass;
 * :mod:`.noise` -- :func:`estimate_noise_std`, the noise of a recorded series;
 * :mod:`.online` -- :class:`AngleFilter`: the online filter with fixed lag;
+* :mod:`.steady_state` -- steady-state gains, fixed-lag coefficients and transfer functions, batched;
+* :mod:`.bank` -- a bank of steady-state filters under a hidden Markov model of the bandwidth;
+* :mod:`.auto` -- :class:`AutoAngleFilter`, the self-tuning online filter (:func:`make_angle_filter`);
+* :mod:`.tuning` -- the self-tuning offline smoother (:func:`tune_record`, :func:`smooth_record`);
 * :mod:`.smoother` -- :func:`smooth_rts`: the offline RTS smoother;
 * :mod:`.finite_difference` -- :func:`finite_difference`, the naive baseline.
 
@@ -26,7 +30,8 @@ New filters (e.g. self-tuning ones) go in modules of their own beside :mod:`.onl
 """
 
 from kinematic_estimator.core.differentiation.angles import unwrap_angle, wrap_angle
-from kinematic_estimator.core.differentiation.config import FilterConfig
+from kinematic_estimator.core.differentiation.auto import AutoAngleFilter, Tuning, describe_filter, make_angle_filter
+from kinematic_estimator.core.differentiation.config import AUTO, FilterConfig
 from kinematic_estimator.core.differentiation.finite_difference import finite_difference
 from kinematic_estimator.core.differentiation.model import (
     MODELS,
@@ -43,21 +48,36 @@ from kinematic_estimator.core.differentiation.online import (
     UpdateStatus,
 )
 from kinematic_estimator.core.differentiation.smoother import smooth_rts
+from kinematic_estimator.core.differentiation.tuning import (
+    RecordTuning,
+    describe_record_tuning,
+    smooth_record,
+    tune_record,
+)
 
 __all__ = [
+    "AUTO",
     "MODELS",
     "OUTLIER_FLOOR_RAD",
     "OUTLIER_RESTART",
     "AngleFilter",
+    "AutoAngleFilter",
     "FilterConfig",
+    "RecordTuning",
+    "Tuning",
     "UpdateStatus",
+    "describe_filter",
+    "describe_record_tuning",
     "estimate_noise_std",
     "finite_difference",
+    "make_angle_filter",
     "model_order",
     "process_noise",
     "process_noise_density",
+    "smooth_record",
     "smooth_rts",
     "transition_matrix",
+    "tune_record",
     "unwrap_angle",
     "wrap_angle",
 ]

@@ -5,11 +5,16 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from kinematic_estimator.core.differentiation.model import ORDERS, model_order
+from kinematic_estimator.core.differentiation.model import MODELS, ORDERS, model_order
 
 __all__ = [
+    "AUTO",
     "FilterConfig",
 ]
+
+#: The value of ``model`` (and, in parameter files, of ``bandwidth_hz`` and ``noise_rad``) that asks
+#: the filter to choose it from the data (:mod:`.auto`, :mod:`.tuning`).
+AUTO = "auto"
 
 
 def _check_number(name: str, value: object, low: float, high: float, low_open: bool = True) -> None:
@@ -26,9 +31,11 @@ class FilterConfig:
     """Settings of :class:`AngleFilter` and :func:`smooth_rts` (how to tune them: ``docs/filter_tuning.md``).
 
     Attributes:
-        model: integrator-chain model, one of :data:`MODELS`.
-        noise_rad: measurement noise std of the angle sensor (rad), in (0, 1].
-        bandwidth_hz: motion bandwidth (Hz), in (0, 1e4]: sets the process noise.
+        model: integrator-chain model, one of :data:`MODELS`, or :data:`AUTO` (chosen from the data).
+        noise_rad: measurement noise std of the angle sensor (rad), in (0, 1]; None: estimated from
+            the data (self-tuning filters: from their innovations).
+        bandwidth_hz: motion bandwidth (Hz), in (0, 1e4]: sets the process noise; None: chosen from
+            the data, and allowed to change while the motion changes (:mod:`.auto`).
         rate_noise_rad_s: std of an optional measured rate (rad/s), in (0, 1e3].
         gap_s: a time gap larger than this (s) re-initialises the filter, in (0, 3600].
         fixed_lag_s: fixed-lag smoothing delay (s), in [0, 10]; 0 = plain causal filter.
@@ -36,22 +43,35 @@ class FilterConfig:
         outlier_gate_sigma: an angle whose innovation exceeds this many predicted standard deviations
             is rejected as an outlier (state unchanged); :data:`.online.OUTLIER_RESTART` of them in a row are
             a real jump and restart the filter from the measurement. 0 disables the gate.
+        auto_min_hz, auto_max_hz: bandwidth range (Hz) the self-tuning filters choose from (the top
+            is capped at 0.4 / dt).
+        auto_hazard_per_s: how readily the chosen bandwidth moves (1/s): the rate of a move to a
+            neighbouring bandwidth in the self-tuning filters' hidden Markov model.
     """
 
     model: str = "constant_jerk"
-    noise_rad: float = 1e-3
-    bandwidth_hz: float = 6.0
+    noise_rad: float | None = 1e-3
+    bandwidth_hz: float | None = 6.0
     rate_noise_rad_s: float = 1e-2
     gap_s: float = 0.1
     fixed_lag_s: float = 0.0
     estimate_noise: bool = False
     outlier_gate_sigma: float = 10.0
+    auto_min_hz: float = 0.1
+    auto_max_hz: float = 200.0
+    auto_hazard_per_s: float = 0.3
 
     def __post_init__(self) -> None:
         """Validate every field; raise ValueError naming the field and its allowed range."""
-        model_order(self.model)
-        _check_number("noise_rad", self.noise_rad, 0.0, 1.0)
-        _check_number("bandwidth_hz", self.bandwidth_hz, 0.0, 1e4)
+        if self.model != AUTO:
+            model_order(self.model)
+        if self.noise_rad is not None:
+            _check_number("noise_rad", self.noise_rad, 0.0, 1.0)
+        if self.bandwidth_hz is not None:
+            _check_number("bandwidth_hz", self.bandwidth_hz, 0.0, 1e4)
+        _check_number("auto_min_hz", self.auto_min_hz, 0.0, 1e4)
+        _check_number("auto_max_hz", self.auto_max_hz, self.auto_min_hz, 1e4)
+        _check_number("auto_hazard_per_s", self.auto_hazard_per_s, 0.0, 100.0)
         _check_number("rate_noise_rad_s", self.rate_noise_rad_s, 0.0, 1e3)
         _check_number("gap_s", self.gap_s, 0.0, 3600.0)
         _check_number("fixed_lag_s", self.fixed_lag_s, 0.0, 10.0, low_open=False)
@@ -61,5 +81,15 @@ class FilterConfig:
 
     @property
     def order(self) -> int:
-        """State dimension n of the model (3 or 4)."""
-        return ORDERS[self.model]
+        """State dimension n of the model (3 or 4); 4 (the larger) while the model is :data:`AUTO`."""
+        return ORDERS.get(self.model, 4)
+
+    @property
+    def self_tuning(self) -> bool:
+        """True when the model or the bandwidth is chosen from the data."""
+        return self.model == AUTO or self.bandwidth_hz is None
+
+    @property
+    def orders(self) -> tuple[int, ...]:
+        """The model orders a self-tuning filter chooses from."""
+        return tuple(ORDERS[m] for m in MODELS) if self.model == AUTO else (ORDERS[self.model],)

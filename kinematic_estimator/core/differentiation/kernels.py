@@ -21,6 +21,7 @@ from kinematic_estimator.core.differentiation.model import PAIRS
 __all__ = [
     "ANGLE_UPDATE",
     "BACKWARD",
+    "INITIAL_STD",
     "PREDICT_COV",
     "PREDICT_MEAN",
     "RATE_UPDATE",
@@ -29,7 +30,7 @@ __all__ = [
     "initial_state",
 ]
 
-_INIT_STD = (10.0, 1e3, 1e5)  # initial std of rate (rad/s), accel (rad/s^2), jerk (rad/s^3)
+INITIAL_STD = (10.0, 1e3, 1e5)  # initial std of rate (rad/s), accel (rad/s^2), jerk (rad/s^3)
 
 
 def _predict_mean3(x: tuple[float, ...], c: tuple[float, ...]) -> tuple[float, ...]:
@@ -161,7 +162,7 @@ def initial_state(
 ) -> tuple[tuple[float, ...], tuple[float, ...]]:
     """(x0, packed P0) at a (re)initialisation: angle (and rate) measured, the rest 0 and uncertain."""
     x = [angle, 0.0 if rate is None else rate] + [0.0] * (order - 2)
-    var = [r_angle, _INIT_STD[0] ** 2 if rate is None else r_rate] + [s**2 for s in _INIT_STD[1 : order - 1]]
+    var = [r_angle, INITIAL_STD[0] ** 2 if rate is None else r_rate] + [s**2 for s in INITIAL_STD[1 : order - 1]]
     p = tuple(var[i] if i == j else 0.0 for i, j in PAIRS[order])
     return tuple(x), p
 

@@ -93,6 +93,10 @@ class AngleFilter:
         """Create a filter with the given settings (validated by :class:`FilterConfig`)."""
         if not isinstance(config, FilterConfig):
             raise TypeError(f"config must be a FilterConfig, got {type(config).__name__}")
+        if config.self_tuning or config.noise_rad is None:
+            raise ValueError(
+                "AngleFilter needs a fixed model, bandwidth and noise: use make_angle_filter for auto values"
+            )
         self._config = config
         self._n = config.order
         self._gap_ns = round(config.gap_s * 1e9)

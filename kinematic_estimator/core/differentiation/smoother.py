@@ -134,7 +134,7 @@ def _update_cov(p: tuple[float, ...], r: tuple[float, float | None], order: int)
 
 def _riccati(
     p0: tuple[float, ...],
-    dt_ns: NDArray[np.int64],
+    dt_ns: NDArray[np.int64],  # or any key per interval that is equal where dt and q are
     taylor: NDArray[np.float64],
     q: NDArray[np.float64],
     r: tuple[float, float | None],
@@ -241,9 +241,9 @@ def _smooth_segment(
     rates: NDArray[np.float64] | None,
     order: int,
     r: tuple[float, float],
-    q: float,
+    q: float | NDArray[np.float64],
 ) -> NDArray[np.float64]:
-    """Smoothed full states (M, n) of one gap-free segment of M samples.
+    """Smoothed full states (M, n) of one gap-free segment of M samples; q one value or one per interval (M - 1,).
 
     The mean passes run over chunks of CHUNK_SAMPLES samples (bounded temporaries), carrying the
     filtered state forwards and the adjoint backwards from chunk to chunk.
@@ -255,9 +255,17 @@ def _smooth_segment(
         return out
     dt_ns = np.diff(t_ns)
     taylor = _taylor_table(dt_ns * 1e-9, order)
-    q_table = q * np.array(Q_COEF[order]) * (dt_ns * 1e-9)[:, None] ** np.array(Q_POWER[order])
+    q_table = (
+        np.asarray(q, dtype=np.float64).reshape(-1, 1)
+        * np.array(Q_COEF[order])
+        * (dt_ns * 1e-9)[:, None] ** np.array(Q_POWER[order])
+    )
     r_used = (r[0], None if rates is None else r[1])
-    p_pred = _riccati(p0_t, dt_ns, taylor, q_table, r_used)
+    runs = dt_ns  # the covariance repeats its fixed point only along intervals of equal dt and q
+    if np.ndim(q) == 1:
+        pairs = np.stack((dt_ns, np.asarray(q, dtype=np.float64).view(np.int64)), axis=1)
+        runs = np.unique(pairs, axis=0, return_inverse=True)[1].reshape(-1).astype(np.int64)
+    p_pred = _riccati(p0_t, runs, taylor, q_table, r_used)
     gain, s_inv = _gains(p_pred, r_used)
     ys = y[1:, None] if rates is None else np.stack((y[1:], rates[1:]), axis=1)
     x_pred, weights, x = np.empty_like(taylor), np.empty_like(taylor), np.array(x0_t)
@@ -279,6 +287,7 @@ def smooth_rts(
     angles_rad: ArrayLike,
     config: FilterConfig,
     rates_rad_s: ArrayLike | None = None,
+    process_noise: float | ArrayLike | None = None,
 ) -> NDArray[np.float64]:
     """Offline (non-causal) Rauch-Tung-Striebel smoother on the model of ``config``.
 
@@ -298,6 +307,9 @@ def smooth_rts(
         angles_rad: measured angles (N,), rad.
         config: model and tuning (``fixed_lag_s`` is ignored).
         rates_rad_s: optional measured rates (N,), rad/s, noise ``config.rate_noise_rad_s``.
+        process_noise: q (rad^2 s^(1-2n)) to use instead of the one from ``config``: one value, or
+            one per interval (N - 1,) -- interval k ends at sample k + 1 (the self-tuning
+            smoother's choice, :mod:`.tuning`).
 
     Returns:
         ``[angle, rate, accel]`` per sample, shape (N, 3).
@@ -312,14 +324,20 @@ def smooth_rts(
     steps = np.diff(t)
     inside = steps[steps <= gap_ns]
     dt_nominal = float(np.median(inside)) * 1e-9 if inside.size else 1.0
-    noise = config.noise_rad
-    if config.estimate_noise and y.size >= DIFFERENCE_ORDER + 2:
-        noise = max(estimate_noise_std(y), 1e-6 * config.noise_rad)
-    q = process_noise_density(noise, dt_nominal, config.bandwidth_hz, order)
+    noise = config.noise_rad if config.noise_rad is not None else 1e-3
+    if (config.estimate_noise or config.noise_rad is None) and y.size >= DIFFERENCE_ORDER + 2:
+        noise = max(estimate_noise_std(y), 1e-6 * noise)
+    if process_noise is None:
+        if config.bandwidth_hz is None:
+            raise ValueError("smooth_rts needs a bandwidth or process_noise: use the tuning module for auto")
+        q = process_noise_density(noise, dt_nominal, config.bandwidth_hz, order)
+    else:
+        q = np.broadcast_to(np.asarray(process_noise, dtype=np.float64), (max(y.size - 1, 0),))
     r = (noise**2, config.rate_noise_rad_s**2)
     bounds = np.concatenate(([0], np.flatnonzero(steps > gap_ns) + 1, [y.size]))
     out = np.empty((y.size, 3))
     for a, b in itertools.pairwise(bounds.tolist()):
         seg_rates = None if rates is None else rates[a:b]
-        out[a:b] = _smooth_segment(t[a:b], y[a:b], seg_rates, order, r, q)[:, :3]
+        seg_q = q if np.ndim(q) == 0 else q[a : max(a, b - 1)]
+        out[a:b] = _smooth_segment(t[a:b], y[a:b], seg_rates, order, r, seg_q)[:, :3]
     return out

@@ -1,0 +1,267 @@
+"""The self-tuning online filter: :class:`AutoAngleFilter`, the default of every contact.
+
+It is an :class:`~.online.AngleFilter` (same interface: :meth:`update`, :meth:`state_at`, the
+counters, the gap, duplicate, out-of-order, non-finite and outlier handling) whose estimates come
+from a :class:`~.bank.BandwidthBank`: constant-acceleration and constant-jerk filters at
+log-spaced bandwidths, weighted by a hidden Markov model of the bandwidth the motion needs now.
+Why and how it chooses: :mod:`.bank` and ``docs/filter_tuning.md``.
+
+Life of a channel:
+
+1. the first samples after a (re)start (``START_S``, at least ``START_SAMPLES``) go to the exact
+   filter of the base class at :data:`START_BANDWIDTH_HZ` (these are the warm-up samples whose
+   rates the pipeline withholds anyway) and are kept;
+2. then the bank starts: every member filters those samples exactly from a diffuse prior (so slow
+   and fast members start alike), the noise is estimated from them
+   (:func:`~.noise.estimate_noise_std`) unless ``noise_rad`` is given, and the posterior starts
+   from their likelihoods;
+3. from then on each sample updates every member and the posterior; estimates are the posterior
+   mean of the members next to the MAP member. With ``noise_rad=None`` the noise follows the
+   innovations (:class:`~.bank.BankSettings` ``noise_time_s``).
+
+Fixed lag: the bank keeps its members' predictions and innovations for the lag and returns the
+smoothed state (Bryson-Frazier sums) of the members at a bandwidth below the causal choice: a
+smoother is best with less bandwidth than a filter, the more so the longer the lag is against the
+filter's time scale (``x = 2 pi f lag``): ``f_lag = f (1 - 0.45 x / (x + 3))`` (:func:`lag_ratio`:
+from 1 for a short lag to ~0.55, the ratio a full smoother prefers; fitted to the truth-tuned
+optima measured on synthetic motions, ``docs/filter_tuning.md``), with constant jerk once the lag is
+long (:data:`SMOOTHER_LIKE_X`).
+
+A measured rolling rate (``rate_rad_s``) is validated and counted but not fused by the bank (its
+members are angle-only steady-state filters): fix ``bandwidth_hz`` and ``model`` to fuse it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import operator
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from kinematic_estimator.core.differentiation.angles import unwrap_angle, wrap_angle
+from kinematic_estimator.core.differentiation.bank import BandwidthBank, BankSettings
+from kinematic_estimator.core.differentiation.config import AUTO, FilterConfig
+from kinematic_estimator.core.differentiation.model import ORDERS
+from kinematic_estimator.core.differentiation.noise import estimate_noise_std
+from kinematic_estimator.core.differentiation.online import OUTLIER_FLOOR_RAD, AngleFilter
+
+__all__ = [
+    "SMOOTHER_LIKE_X",
+    "START_BANDWIDTH_HZ",
+    "START_S",
+    "START_SAMPLES",
+    "AutoAngleFilter",
+    "Tuning",
+    "describe_filter",
+    "lag_ratio",
+    "make_angle_filter",
+]
+
+#: Bandwidth (Hz) of the exact filter that serves the first samples after a (re)start.
+START_BANDWIDTH_HZ = 5.0
+
+#: Duration (s) of the start-up: then the bank takes over.
+START_S = 0.1
+
+#: Fewest samples in the start-up (the noise estimate and the members' start need them).
+START_SAMPLES = 30
+
+_DEFAULT_NOISE_RAD = 1e-3  # the start-up filter's noise while noise_rad is estimated
+
+_MODEL_OF_ORDER = {order: model for model, order in ORDERS.items()}
+
+
+@dataclass(frozen=True)
+class Tuning:
+    """What a self-tuning filter has chosen (for diagnostics and ``msg_tools estimate``).
+
+    Attributes:
+        model: the chosen model, one of :data:`~.model.MODELS`.
+        bandwidth_hz: the chosen bandwidth (Hz); with a fixed lag, that of the lagged estimate.
+        noise_rad: the measurement noise in use (rad).
+        nis: normalised innovation squared of the chosen members (~1 when the filter is consistent).
+        ready: False during the start-up (the values are then the start-up filter's).
+    """
+
+    model: str
+    bandwidth_hz: float
+    noise_rad: float
+    nis: float
+    ready: bool
+
+
+def lag_ratio(bandwidth_hz: float, lag_s: float) -> float:
+    """``f_lag / f`` of the module doc: ``1 - 0.45 x / (x + 3)``, ``x = 2 pi f lag`` (1 for lag 0)."""
+    x = math.tau * bandwidth_hz * lag_s
+    return 1.0 - 0.45 * x / (x + 3.0)
+
+
+#: From this ``x = 2 pi f lag`` on, the fixed-lag estimate is a smoother's and uses constant jerk,
+#: which every smoother preferred on the motions measured (constant acceleration only ever won as a
+#: causal filter, at high noise).
+SMOOTHER_LIKE_X = 2.0
+
+
+class AutoAngleFilter(AngleFilter):
+    """:class:`~.online.AngleFilter` with the model and/or bandwidth chosen from the data (module doc)."""
+
+    def __init__(self, config: FilterConfig) -> None:
+        """Create a filter; ``config.model`` and/or ``config.bandwidth_hz`` may be auto."""
+        if not isinstance(config, FilterConfig):
+            raise TypeError(f"config must be a FilterConfig, got {type(config).__name__}")
+        self._auto_config = config
+        start_config = dataclasses.replace(
+            config,
+            model=config.model if config.model != AUTO else "constant_jerk",
+            bandwidth_hz=config.bandwidth_hz if config.bandwidth_hz is not None else START_BANDWIDTH_HZ,
+            noise_rad=config.noise_rad if config.noise_rad is not None else _DEFAULT_NOISE_RAD,
+            estimate_noise=False,
+        )
+        bandwidths = (config.auto_min_hz, config.auto_max_hz)
+        if config.bandwidth_hz is not None:  # model only: one bandwidth, both models
+            bandwidths = (config.bandwidth_hz / 1.0001, config.bandwidth_hz)
+        self._settings = BankSettings(
+            orders=config.orders,
+            min_hz=bandwidths[0],
+            max_hz=bandwidths[1],
+            per_decade=10 if config.bandwidth_hz is None else 1,
+            hazard_per_s=config.auto_hazard_per_s,
+        )
+        self._bank: BandwidthBank | None = None
+        self._start: list[tuple[int, float]] = []
+        self._prediction: tuple[int | None, float] = (None, 0.0)  # (stamp, angle) computed by the gate
+        super().__init__(start_config)
+
+    # -- what it chose -----------------------------------------------------------------------
+    @property
+    def config(self) -> FilterConfig:
+        """The settings this filter was made with (auto fields as given)."""
+        return self._auto_config
+
+    @property
+    def noise_rad(self) -> float:
+        """Measurement noise std (rad) in use."""
+        return math.sqrt(self._bank.noise_var) if self._bank is not None else super().noise_rad
+
+    @property
+    def tuning(self) -> Tuning:
+        """The model, bandwidth and noise in use, and the consistency of the innovations."""
+        bank = self._bank
+        if bank is None:
+            cfg = self._config
+            return Tuning(cfg.model, float(cfg.bandwidth_hz or START_BANDWIDTH_HZ), self.noise_rad, math.nan, False)
+        order, bandwidth = bank.chosen
+        if self._lag_ns:
+            order, bandwidth = self._lagged_choice(order, bandwidth)
+        return Tuning(_MODEL_OF_ORDER[order], bandwidth, self.noise_rad, bank.nis, True)
+
+    def _lagged_choice(self, order: int, bandwidth_hz: float) -> tuple[int, float]:
+        """(order, bandwidth) of the fixed-lag estimate for the causal choice (module doc)."""
+        lag_s = self._lag_ns * 1e-9
+        if math.tau * bandwidth_hz * lag_s >= SMOOTHER_LIKE_X and 4 in self._settings.orders:
+            order = 4
+        return order, bandwidth_hz * lag_ratio(bandwidth_hz, lag_s)
+
+    # -- the base class's hooks --------------------------------------------------------------
+    def reset(self) -> None:
+        """Forget everything (as :meth:`AngleFilter.reset`), the bank included."""
+        super().reset()
+        self._bank = None
+        self._start = []
+
+    def _reinitialise(self, stamp: int, angle: float, rate: float | None) -> None:
+        super()._reinitialise(stamp, angle, rate)
+        self._bank = None
+        self._start = [(stamp, angle)]
+
+    def _step(self, stamp: int, angle: float, rate: float | None) -> None:
+        bank = self._bank
+        if bank is None:
+            super()._step(stamp, angle, rate)
+            previous = self._start[-1][1]
+            self._start.append((stamp, unwrap_angle(previous, angle)))
+            if len(self._start) >= START_SAMPLES and stamp - self._start[0][0] >= START_S * 1e9:
+                self._start_bank()
+            return
+        dt_ns = stamp - self._last  # type: ignore[operator]
+        self._note_interval(dt_ns)
+        predicted = self._prediction[1] if self._prediction[0] == stamp else bank.predicted_angle(dt_ns)
+        bank.step(stamp, dt_ns, predicted + wrap_angle(angle - predicted))
+
+    def _refresh_q(self) -> None:
+        super()._refresh_q()
+        if self._bank is not None and self._dt_nominal_ns:
+            self._bank.retune(self._dt_nominal_ns * 1e-9)
+
+    def _start_bank(self) -> None:
+        stamps = [s for s, _ in self._start]
+        angles = [a for _, a in self._start]
+        dt_s = float(np.median(np.diff(stamps))) * 1e-9
+        cfg = self._auto_config
+        noise = cfg.noise_rad if cfg.noise_rad is not None else max(estimate_noise_std(np.array(angles)), 1e-07)
+        lag_samples = math.ceil(1.5 * self._lag_ns * 1e-9 / dt_s) + 2 if self._lag_ns else 0
+        bank = BandwidthBank(self._settings, dt_s, lag_samples)
+        prior = cfg.bandwidth_hz if cfg.bandwidth_hz is not None else START_BANDWIDTH_HZ
+        bank.start(stamps, angles, noise * noise, estimate_noise=cfg.noise_rad is None, prior_hz=prior)
+        self._bank = bank
+        self._start = []
+
+    def _is_outlier(self, stamp: int, angle: float) -> bool:
+        bank = self._bank
+        if bank is None:
+            return super()._is_outlier(stamp, angle)
+        gate = self._config.outlier_gate_sigma
+        if gate <= 0.0:
+            return False
+        predicted = bank.predicted_angle(stamp - self._last)  # type: ignore[operator]
+        self._prediction = (stamp, predicted)
+        innovation = wrap_angle(angle - predicted)
+        limit = max(gate * bank.innovation_std, OUTLIER_FLOOR_RAD)
+        return abs(innovation) > limit
+
+    def state_at(self, stamp_ns: int) -> NDArray[np.float64] | None:
+        """Estimated ``[angle, rate, accel]`` at a stamp (see :meth:`AngleFilter.state_at`)."""
+        bank = self._bank
+        if bank is None:
+            return super().state_at(stamp_ns)
+        stamp = operator.index(stamp_ns)
+        last = self._last
+        if stamp >= last:  # type: ignore[operator]
+            return (bank.transition_for(stamp - last) @ bank.state)[:3]  # type: ignore[operator]
+        if stamp < last - self._lag_ns:  # type: ignore[operator]
+            return None
+        _order, bandwidth = bank.chosen
+        shift = math.log(lag_ratio(bandwidth, self._lag_ns * 1e-9)) / math.log(
+            bank.bandwidths_hz[1] / bank.bandwidths_hz[0]
+        )
+        found = bank.smoothed_at(stamp, shift)
+        if found is None:
+            return None
+        sample_ns, x = found
+        return (bank.transition_for(stamp - sample_ns) @ x)[:3]
+
+
+def make_angle_filter(config: FilterConfig) -> AngleFilter:
+    """The online filter for ``config``: :class:`AutoAngleFilter` if anything is auto, else
+    :class:`~.online.AngleFilter` (``noise_rad=None`` alone: the plain filter estimating the noise)."""
+    if config.self_tuning:
+        return AutoAngleFilter(config)
+    if config.noise_rad is None:
+        return AngleFilter(dataclasses.replace(config, noise_rad=_DEFAULT_NOISE_RAD, estimate_noise=True))
+    return AngleFilter(config)
+
+
+def describe_filter(angle_filter: AngleFilter) -> str:
+    """One line: the model, bandwidth and noise an online filter uses now (chosen, or fixed)."""
+    tuning = getattr(angle_filter, "tuning", None)
+    if isinstance(tuning, Tuning):
+        state = "auto" if tuning.ready else "auto (starting)"
+        return (
+            f"{state} {tuning.model}, {tuning.bandwidth_hz:.3g} Hz, noise {tuning.noise_rad:.3g} rad, "
+            f"NIS {tuning.nis:.2f}"
+        )
+    cfg = angle_filter.config
+    return f"fixed {cfg.model}, {cfg.bandwidth_hz:g} Hz, noise {angle_filter.noise_rad:.3g} rad"

@@ -1,0 +1,315 @@
+"""Self-tuning offline smoothing: the process noise of the RTS smoother chosen from the whole record,
+varying along it where the motion does (``msg_tools estimate --offline`` with auto parameters).
+
+Why not the likelihood. Choosing q by the innovation likelihood tunes the one-step *predictor*;
+the smoother's own optimum is lower (a smoother sees both sides of a sample), by a factor that
+depends on the motion: 0.4 - 0.95 of the likelihood's bandwidth on the motions measured while
+planning (``docs/filter_tuning.md``). So the record is tuned in two steps:
+
+1. **Where the motion is fast (the shape).** A :class:`~.bank.BandwidthBank` runs over the record;
+   its block likelihoods go through a forward-backward pass of the same hidden Markov model, giving
+   at each time the posterior mean log-bandwidth of the constant-jerk members: a track f(t) that
+   is low while the object is held still and rises during a transfer -- at the transfer's start,
+   not after it, because the backward pass sees it coming. The track is then widened in time
+   (``log f`` may fall by at most 0.3 f per second from any peak) so a smoother is never stiff
+   just before a sudden motion.
+2. **How much lower than the likelihood (the level).** The smoother runs along ``rho f(t)`` for
+   ratios rho on a grid; each candidate's mean square error for the rate (k = 1) and the
+   acceleration (k = 2) is estimated against a less smoothed *pilot* (the same smoother along
+   ``1.5 rho* f(t)``) with the noise's share removed analytically:
+
+       risk_k(rho) = mean[(x_k(rho) - x_k(pilot))^2] - R |H_k(rho) - H_k(pilot)|^2 + R |H_k(rho)|^2
+
+   where ``|H|^2`` is the noise gain of the steady-state smoother at the local bandwidth
+   (:func:`~.steady_state.transfer_functions`), averaged over the record without its first and last
+   0.5 s (the ends are handled below). The pilot is re-centred on the chosen rho three times. The
+   rate and the acceleration each get the rho that minimises their own risk (two smoothers).
+
+Near the end of a record the smoother is a causal filter, whose best bandwidth is the likelihood's:
+rho is raised towards 1 over the last few time constants (``exp(-2 pi f (t_end - t) / 3)``).
+
+Measurement noise: ``noise_rad``, or (None) the bank's estimate from its innovations (median over
+the record of the exponentially averaged estimate).
+
+Cost: one bank pass (~7 us per sample) and 13 smoother passes over the record.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from kinematic_estimator.core.differentiation.angles import validated_series
+from kinematic_estimator.core.differentiation.auto import START_BANDWIDTH_HZ, START_S, START_SAMPLES
+from kinematic_estimator.core.differentiation.bank import BandwidthBank, BankSettings
+from kinematic_estimator.core.differentiation.config import AUTO, FilterConfig
+from kinematic_estimator.core.differentiation.model import ORDERS
+from kinematic_estimator.core.differentiation.noise import estimate_noise_std
+from kinematic_estimator.core.differentiation.smoother import smooth_rts
+from kinematic_estimator.core.differentiation.steady_state import steady_state, transfer_functions
+
+__all__ = [
+    "RecordTuning",
+    "describe_record_tuning",
+    "smooth_record",
+    "tune_record",
+]
+
+RATIOS = tuple(np.geomspace(0.3, 1.3, 10))  # candidate rho
+PILOT_FACTOR = 1.5
+PILOT_ROUNDS = 3
+SPREAD_PER_S = 0.3  # the track's log-bandwidth falls by at most this times f per second (step 1)
+END_TIME_CONSTANTS = 3.0  # rho -> 1 over this many 1 / (2 pi f) before the end
+EDGE_S = 0.5  # the risk is averaged without this much at either end
+OFFLINE_BLOCK_S = 0.02  # the bank's posterior blocks (memory: members x samples / block)
+_FALLBACK_RATIO = 0.7  # rho for records too short to estimate it
+_OMEGA = np.geomspace(1e-6, math.pi, 400)  # rad per sample: the noise gains' quadrature points
+_TABLE_POINTS = 80  # log-bandwidth grid of the noise-gain tables
+
+
+@dataclass(frozen=True)
+class RecordTuning:
+    """What :func:`tune_record` chose for one record (all segments).
+
+    Attributes:
+        model: the smoother's model.
+        noise_rad: the measurement noise used (rad).
+        rate_bandwidth_hz: bandwidth per interval (N - 1,) of the smoother giving angle and rate.
+        accel_bandwidth_hz: the same for the smoother giving the acceleration.
+        ratios: (rate rho, acceleration rho) per segment.
+        likelihood_bandwidth_hz: the track f(t) per interval (N - 1,) (step 1).
+    """
+
+    model: str
+    noise_rad: float
+    rate_bandwidth_hz: NDArray[np.float64]
+    accel_bandwidth_hz: NDArray[np.float64]
+    ratios: tuple[tuple[float, float], ...]
+    likelihood_bandwidth_hz: NDArray[np.float64]
+
+    @property
+    def median_bandwidth_hz(self) -> tuple[float, float]:
+        """Median (rate, acceleration) bandwidth over the record (Hz): for a one-line summary."""
+        if self.rate_bandwidth_hz.size == 0:
+            return (math.nan, math.nan)
+        return float(np.median(self.rate_bandwidth_hz)), float(np.median(self.accel_bandwidth_hz))
+
+
+def _segments(t_ns: NDArray[np.int64], gap_s: float) -> list[tuple[int, int]]:
+    bounds = np.concatenate(([0], np.flatnonzero(np.diff(t_ns) > round(gap_s * 1e9)) + 1, [t_ns.size]))
+    return [(int(a), int(b)) for a, b in itertools.pairwise(bounds)]
+
+
+def _track(t_ns: NDArray[np.int64], y: NDArray[np.float64], settings: BankSettings, order: int, noise: float | None):
+    """(per-sample log-bandwidth track, noise variance) of one segment (module doc, step 1)."""
+    dt_ns = np.diff(t_ns)
+    start = max(START_SAMPLES, int(np.searchsorted(t_ns, t_ns[0] + round(START_S * 1e9))) + 1)
+    dt_s = float(np.median(dt_ns)) * 1e-9
+    r = noise**2 if noise is not None else max(estimate_noise_std(y[:start]), 1e-7) ** 2
+    bank = BandwidthBank(settings, dt_s)
+    bank.start(t_ns[:start].tolist(), y[:start].tolist(), r, estimate_noise=noise is None, prior_hz=START_BANDWIDTH_HZ)
+    alphas, lls, ends, noises = [], [], [], []
+    count = bank.block_count
+    stamps, dts, angles = t_ns.tolist(), dt_ns.tolist(), y.tolist()
+    for k in range(start, y.size):
+        bank.step(stamps[k], dts[k - 1], angles[k])
+        if bank.block_count != count:
+            count = bank.block_count
+            alphas.append(bank.posterior)
+            lls.append(bank.block_log_likelihood)
+            ends.append(k)
+            noises.append(bank.noise_var)
+    group = list(bank.orders[:: bank.per_order]).index(order)
+    log_bw = np.log(bank.bandwidths_hz)
+    if not alphas:
+        _, bw = bank.chosen
+        return np.full(y.size, math.log(bw)), bank.noise_var
+    transition = bank.transition
+    beta = np.ones(bank.orders.size)
+    track = np.empty(len(alphas))
+    k = bank.per_order
+    for b in range(len(alphas) - 1, -1, -1):
+        gamma = alphas[b] * beta
+        g = gamma[group * k : (group + 1) * k]
+        track[b] = float(g @ log_bw) / float(g.sum())
+        like = np.exp(lls[b] - lls[b].max())
+        beta = transition @ (beta * like)
+        beta /= beta.sum()
+    block_dt = np.diff(np.concatenate(([t_ns[start - 1]], t_ns[np.array(ends)]))) * 1e-9
+    track = _spread(track, block_dt)
+    per_sample = np.interp(np.arange(y.size), np.array(ends, dtype=float), track)
+    variance = float(np.median(noises)) if noise is None else r
+    return per_sample, variance
+
+
+def _spread(track: NDArray[np.float64], dt_s: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Widen the peaks of a log-bandwidth track: it may fall by SPREAD_PER_S f per second, both ways."""
+    forward, backward = track.copy(), track.copy()
+    for i in range(1, track.size):
+        forward[i] = max(track[i], forward[i - 1] - SPREAD_PER_S * math.exp(forward[i - 1]) * dt_s[i])
+    for i in range(track.size - 2, -1, -1):
+        backward[i] = max(track[i], backward[i + 1] - SPREAD_PER_S * math.exp(backward[i + 1]) * dt_s[i + 1])
+    return np.maximum(forward, backward)
+
+
+class _NoiseGains:
+    """R |H_k|^2 and R |H_k(a) - H_k(b)|^2 of steady-state smoothers on a log-bandwidth grid."""
+
+    def __init__(self, order: int, dt_s: float, log_bw_range: tuple[float, float], variance: float) -> None:
+        self.grid = np.linspace(log_bw_range[0], log_bw_range[1], _TABLE_POINTS)
+        design = steady_state(np.full(self.grid.size, order), np.exp(self.grid), dt_s)
+        self.h = transfer_functions(design, _OMEGA)[1][:, :, :3]  # smoother, angle..accel (G, W, 3)
+        w = np.gradient(_OMEGA) / math.pi  # trapezoid-like weights of (1/pi) int_0^pi
+        self.w = w
+        self.variance = variance
+        self.gain = variance * np.einsum("w,gwk->gk", w, np.abs(self.h) ** 2)
+
+    def _h_at(self, log_bw: float, k: int) -> NDArray[np.complex128]:
+        g = self.grid
+        j = int(np.clip(np.searchsorted(g, log_bw) - 1, 0, g.size - 2))
+        f = float(np.clip((log_bw - g[j]) / (g[j + 1] - g[j]), 0.0, 1.0))
+        return (1.0 - f) * self.h[j, :, k] + f * self.h[j + 1, :, k]
+
+    def correction(self, log_bw: NDArray[np.float64], log_ratio: float, k: int) -> NDArray[np.float64]:
+        """Per sample: ``R |H_k(f)|^2 - R |H_k(f) - H_k(f e^log_ratio)|^2`` at candidate log-bandwidths."""
+        per_grid = np.empty(self.grid.size)
+        for i, lb in enumerate(self.grid):
+            diff = self.h[i, :, k] - self._h_at(lb + log_ratio, k)
+            per_grid[i] = self.gain[i, k] - self.variance * float(self.w @ (np.abs(diff) ** 2))
+        return np.interp(log_bw, self.grid, per_grid)
+
+
+def _ramped(log_bw: NDArray[np.float64], ratio: float, t_ns: NDArray[np.int64]) -> NDArray[np.float64]:
+    """log(rho f(t)), with rho raised towards 1 near the end of the segment (module doc)."""
+    tail_s = (t_ns[-1] - t_ns) * 1e-9
+    bw = np.exp(log_bw)
+    lift = max(0.0, -math.log(ratio)) * np.exp(-tail_s * math.tau * bw / END_TIME_CONSTANTS)
+    return log_bw + math.log(ratio) + lift
+
+
+def _q_of(log_bw: NDArray[np.float64], variance: float, dt_s: float, order: int) -> NDArray[np.float64]:
+    """q per interval (N - 1,) from the log-bandwidth at each interval's end sample."""
+    cutoff = np.minimum(np.exp(log_bw[1:]), 0.5 / dt_s)
+    return variance * dt_s * (math.tau * cutoff) ** (2 * order)
+
+
+def tune_record(
+    stamps_ns: ArrayLike, angles_rad: ArrayLike, config: FilterConfig
+) -> tuple[RecordTuning, NDArray[np.float64]]:
+    """Tune and run the offline smoother on one channel (module doc).
+
+    Returns:
+        (what was chosen, ``[angle, rate, accel]`` per sample (N, 3)).
+    """
+    t, y, _ = validated_series(stamps_ns, angles_rad, None)
+    order = ORDERS[config.model] if config.model != AUTO else ORDERS["constant_jerk"]
+    model = next(m for m, n in ORDERS.items() if n == order)
+    settings = BankSettings(
+        orders=(order,) if config.model != AUTO or config.bandwidth_hz is not None else config.orders,
+        min_hz=config.auto_min_hz,
+        max_hz=config.auto_max_hz,
+        hazard_per_s=config.auto_hazard_per_s,
+        block_s=OFFLINE_BLOCK_S,
+    )
+    out = np.empty((y.size, 3))
+    rate_bw = np.empty(max(y.size - 1, 0))
+    accel_bw = np.empty_like(rate_bw)
+    track_bw = np.empty_like(rate_bw)
+    ratios: list[tuple[float, float]] = []
+    variances: list[float] = []
+    for a, b in _segments(t, config.gap_s):
+        seg_t, seg_y = t[a:b], y[a:b]
+        fixed = dataclasses.replace(config, model=model, bandwidth_hz=START_BANDWIDTH_HZ)
+        if seg_y.size < 2 * START_SAMPLES or config.bandwidth_hz is not None:
+            noise = config.noise_rad or (estimate_noise_std(seg_y) if seg_y.size >= 5 else 1e-3)
+            bw = config.bandwidth_hz or START_BANDWIDTH_HZ
+            fixed = dataclasses.replace(fixed, bandwidth_hz=bw, noise_rad=max(noise, 1e-7))
+            out[a:b] = smooth_rts(seg_t, seg_y, fixed)
+            rate_bw[a : max(a, b - 1)] = accel_bw[a : max(a, b - 1)] = track_bw[a : max(a, b - 1)] = bw
+            variances.append(fixed.noise_rad**2)
+            continue
+        log_track, variance = _track(seg_t, seg_y, settings, order, config.noise_rad)
+        variances.append(variance)
+        noise = math.sqrt(variance)
+        fixed = dataclasses.replace(fixed, noise_rad=min(max(noise, 1e-9), 1.0))
+        dt_s = float(np.median(np.diff(seg_t))) * 1e-9
+        ratio, smoothed = _choose(seg_t, seg_y, log_track, fixed, order, variance, dt_s)
+        out[a:b] = smoothed
+        ratios.append(ratio)
+        seg = slice(a, max(a, b - 1))
+        rate_bw[seg] = np.exp(_ramped(log_track, ratio[0], seg_t)[1:])
+        accel_bw[seg] = np.exp(_ramped(log_track, ratio[1], seg_t)[1:])
+        track_bw[seg] = np.exp(log_track[1:])
+    noise_rad = math.sqrt(float(np.median(variances))) if variances else math.nan
+    return RecordTuning(model, noise_rad, rate_bw, accel_bw, tuple(ratios), track_bw), out
+
+
+def _choose(
+    t_ns: NDArray[np.int64],
+    y: NDArray[np.float64],
+    log_track: NDArray[np.float64],
+    config: FilterConfig,
+    order: int,
+    variance: float,
+    dt_s: float,
+) -> tuple[tuple[float, float], NDArray[np.float64]]:
+    """((rate rho, accel rho), smoothed [angle, rate, accel]) of one segment (module doc, step 2)."""
+    duration_s = (t_ns[-1] - t_ns[0]) * 1e-9
+    span = (log_track.min() + math.log(min(RATIOS)) - 0.2, log_track.max() + math.log(PILOT_FACTOR * max(RATIOS)) + 0.2)
+    gains = _NoiseGains(order, dt_s, span, variance)
+
+    def run(ratio: float) -> NDArray[np.float64]:
+        return smooth_rts(t_ns, y, config, process_noise=_q_of(_ramped(log_track, ratio, t_ns), variance, dt_s, order))
+
+    candidates = {ratio: run(ratio) for ratio in RATIOS}
+    if duration_s < 4.0 * EDGE_S:
+        return (_FALLBACK_RATIO, _FALLBACK_RATIO), _combine(candidates, _FALLBACK_RATIO, _FALLBACK_RATIO)
+    t_s = (t_ns - t_ns[0]) * 1e-9
+    inside = (t_s >= EDGE_S) & (t_s <= duration_s - EDGE_S)
+    chosen = [1.0, 1.0]
+    for _ in range(PILOT_ROUNDS):
+        pilot_ratio = PILOT_FACTOR * chosen[1]
+        pilot = run(pilot_ratio)
+        for k in (1, 2):
+            risks = []
+            for ratio, x in candidates.items():
+                correction = gains.correction(log_track[inside] + math.log(ratio), math.log(pilot_ratio / ratio), k)
+                risks.append(float(np.mean((x[inside, k] - pilot[inside, k]) ** 2 + correction)))
+            chosen[k - 1] = RATIOS[int(np.argmin(risks))]
+    return (chosen[0], chosen[1]), _combine(candidates, chosen[0], chosen[1])
+
+
+def _combine(
+    candidates: dict[float, NDArray[np.float64]], rate_ratio: float, accel_ratio: float
+) -> NDArray[np.float64]:
+    out = candidates[rate_ratio].copy()
+    out[:, 2] = candidates[accel_ratio][:, 2]
+    return out
+
+
+def smooth_record(
+    stamps_ns: ArrayLike, angles_rad: ArrayLike, config: FilterConfig
+) -> tuple[NDArray[np.float64], RecordTuning | None]:
+    """The offline smoother ``config`` asks for: ``[angle, rate, accel]`` (N, 3), and what was
+    chosen (None when nothing was: fixed model, bandwidth and noise -> :func:`~.smoother.smooth_rts`)."""
+    if config.self_tuning or config.noise_rad is None:
+        tuning, states = tune_record(stamps_ns, angles_rad, config)
+        return states, tuning
+    return smooth_rts(stamps_ns, angles_rad, config), None
+
+
+def describe_record_tuning(tuning: RecordTuning | None, config: FilterConfig) -> str:
+    """One line: what the offline smoother used (fixed settings, or what :func:`tune_record` chose)."""
+    if tuning is None:
+        return f"fixed {config.model}, {config.bandwidth_hz:g} Hz, noise {config.noise_rad:.3g} rad"
+    rate_hz, accel_hz = tuning.median_bandwidth_hz
+    ratios = ", ".join(f"{a:.2f}/{b:.2f}" for a, b in tuning.ratios) or "-"
+    return (
+        f"auto {tuning.model}, median bandwidth {rate_hz:.3g} Hz (rate) / {accel_hz:.3g} Hz (accel), "
+        f"likelihood track x {ratios}, noise {tuning.noise_rad:.3g} rad"
+    )
