@@ -36,6 +36,8 @@ from kinematic_estimator.core.differentiation import (
     AngleFilter,
     FilterConfig,
     finite_difference,
+    make_angle_filter,
+    smooth_record,
     smooth_rts,
 )
 
@@ -87,7 +89,7 @@ def make_record(
 
 def run_causal(stamps: NDArray[np.int64], angles: NDArray[np.float64], config: FilterConfig) -> NDArray[np.float64]:
     """Causal filter output at each sample's stamp right after its update, (N, 3)."""
-    f = AngleFilter(replace(config, fixed_lag_s=0.0))
+    f = make_angle_filter(replace(config, fixed_lag_s=0.0))
     out = np.empty((stamps.size, 3))
     for k, (stamp, angle) in enumerate(zip(stamps.tolist(), angles.tolist(), strict=True)):
         f.update(stamp, angle)
@@ -100,7 +102,7 @@ def run_fixed_lag(stamps: NDArray[np.int64], angles: NDArray[np.float64], config
 
     Samples never that far behind the newest one (the last fixed_lag_s) stay NaN.
     """
-    f = AngleFilter(config)
+    f = make_angle_filter(config)
     lag_ns = round(config.fixed_lag_s * 1e9)
     out = np.full((stamps.size, 3), np.nan)
     times = stamps.tolist()
@@ -126,7 +128,7 @@ def family(name: str) -> tuple[Estimator, float]:
     """
     lags = {"causal filter": 0.0, "fixed lag 20 ms": 0.02, "fixed lag 50 ms": 0.05}
     if name == "RTS smoother":
-        return (lambda t, y, c: smooth_rts(t, y, c)), 0.0
+        return (lambda t, y, c: smooth_record(t, y, c)[0]), 0.0
     lag = lags[name]
     return (run_causal if lag == 0.0 else run_fixed_lag), lag
 

@@ -15,17 +15,23 @@ estimator_node:
       queue_size: 20
       slop_s: 0.002                 # strict: |stamp_right - stamp_left| < slop
     # Differentiation of the contact angles (Kalman filter on an integrator chain).
+    # model, noise_rad and bandwidth_hz default to auto: chosen from the data per contact, and
+    # followed as the motion changes; a value fixes each one (README: "Auto tuning").
     filter:
-      model: constant_jerk          # or constant_acceleration
-      noise_rad: 0.001              # tactile angle noise, standard deviation (rad)
-      estimate_noise: false         # true: estimate noise_rad from the data
-      bandwidth_hz: 6.0             # motion bandwidth (Hz): sets the process noise
+      model: auto                   # auto, constant_jerk or constant_acceleration
+      noise_rad: auto               # auto, or the tactile angle noise, standard deviation (rad)
+      estimate_noise: false         # legacy, with a numeric noise_rad: re-estimate it online
+      bandwidth_hz: auto            # auto, or the motion bandwidth (Hz): sets the process noise
       fixed_lag_s: 0.0              # > 0: smoothed outputs for t - fixed_lag_s
       gap_s: 0.1                    # longer gaps restart the filters
       outlier_gate_sigma: 10.0      # reject angles this many sigmas off the prediction; 0: off
       use_measured_rate: true       # fuse JointState.velocity[0] when present
       rate_noise_rad_s: 0.01
       warmup_s: 0.2                 # rates withheld this long after a filter restart
+      auto:
+        min_hz: 0.1                 # the bandwidth range auto tuning chooses from (Hz)
+        max_hz: 200.0               # (capped at half the sample rate)
+        hazard_per_s: 0.3           # how readily the chosen bandwidth moves (1/s)
     arms:
       offset_noise_m: 0.0001        # noise of arms/left_offset (m)
     singularity_threshold: 0.05     # min |sin(theta1 - theta2)| to solve eq. 11

@@ -80,6 +80,7 @@ from kinematic_estimator.core.config import (
     check_parameter,
     estimator_config,
 )
+from kinematic_estimator.core.differentiation import AUTO, Tuning
 from kinematic_estimator.core.kinematics import Validity
 from kinematic_estimator.core.pipeline import EstimatorPipeline, FilteredSample, ObjectEstimate, Side
 from kinematic_estimator.diagnostics import StatusBuilder
@@ -106,6 +107,10 @@ from msg_tools.ros_node import descriptor, run_node
 __all__ = ["EstimatorNode", "StartupError", "main", "spin"]
 
 _SIDES = {Side.RIGHT: SIDES[0], Side.LEFT: SIDES[1]}
+
+#: Normalised innovation squared of a self-tuning filter outside this range: WARN in diagnostics
+#: (consistent filters stay within ~0.8 - 1.2 over the ~200 samples it is averaged over).
+NIS_CONSISTENT = (0.5, 2.0)
 
 
 class StartupError(RuntimeError):
@@ -147,7 +152,14 @@ class EstimatorNode(Node):
                 spec.name,
                 spec.default,
                 descriptor(
-                    spec.description, spec.default, spec.low, spec.high, spec.choices, spec.length, not spec.dynamic
+                    spec.description,
+                    spec.default,
+                    spec.low,
+                    spec.high,
+                    spec.choices,
+                    spec.length,
+                    not spec.dynamic,
+                    or_string=AUTO if spec.auto else None,
                 ),
             )
 
@@ -383,7 +395,18 @@ class EstimatorNode(Node):
             ]
         )
         for side, angle_filter in zip((Side.RIGHT, Side.LEFT), self._pipeline.filters, strict=True):
-            status.add(f"{_SIDES[side]} noise in use (rad)", angle_filter.noise_rad)
+            name = _SIDES[side]
+            status.add(f"{name} noise in use (rad)", angle_filter.noise_rad)
+            tuning = getattr(angle_filter, "tuning", None)
+            if isinstance(tuning, Tuning):  # a self-tuning filter: what it chose, and how well it fits
+                status.add(f"{name} chosen model", tuning.model if tuning.ready else f"{tuning.model} (starting)")
+                status.add(f"{name} chosen bandwidth (Hz)", tuning.bandwidth_hz)
+                status.add(f"{name} NIS", tuning.nis)
+                if tuning.ready and not NIS_CONSISTENT[0] <= tuning.nis <= NIS_CONSISTENT[1]:
+                    status.merge(
+                        DiagnosticStatus.WARN,
+                        f"{name} filter inconsistent with the data (NIS {tuning.nis:.2f}): check filter.noise_rad",
+                    )
             status.add_all((f"{_SIDES[side]} {k}", v) for k, v in angle_filter.counters.items())
         status.add("filter restarts", self._pipeline.counters.filter_restarts)
         if self._last_estimate is not None and self._last_estimate.sample.warming_up:

@@ -42,10 +42,21 @@ def descriptor(
     choices: Sequence[str] = (),
     length: int | None = None,
     read_only: bool = False,
+    or_string: str | None = None,
 ) -> ParameterDescriptor:
     """A ParameterDescriptor with description and range (ROS applies ranges to scalar numbers only;
-    a list's bounds and a string's choices go into ``additional_constraints``)."""
+    a list's bounds and a string's choices go into ``additional_constraints``).
+
+    ``or_string``: the parameter holds either a number or this one string (e.g. ``auto``): it is
+    declared with dynamic typing, and its range goes into ``additional_constraints`` (the node's
+    own check enforces it).
+    """
     result = ParameterDescriptor(description=description, read_only=read_only)
+    if or_string is not None:
+        result.dynamic_typing = True
+        bounds = f" in [{low}, {high}]" if low is not None else ""
+        result.additional_constraints = f"'{or_string}' or a number{bounds}"
+        return result
     if choices:
         result.additional_constraints = f"one of: {', '.join(choices)}"
     if low is None or isinstance(default, bool):

@@ -18,7 +18,7 @@ from typing import Any
 
 import yaml
 
-from kinematic_estimator.core.differentiation import MODELS, FilterConfig
+from kinematic_estimator.core.differentiation import AUTO, MODELS, FilterConfig
 from kinematic_estimator.core.kinematics import ArmGeometry
 
 __all__ = [
@@ -42,7 +42,8 @@ class ParameterSpec:
 
     ``low``/``high`` bound a number (or every element of a number list); ``choices`` lists the
     accepted strings; ``length`` fixes a list's length; ``dynamic`` says whether it may change at
-    run time (otherwise it is read-only once the node runs).
+    run time (otherwise it is read-only once the node runs); ``auto`` says that the string
+    :data:`AUTO` is accepted besides a number (the value is then chosen from the data).
     """
 
     name: str
@@ -53,11 +54,13 @@ class ParameterSpec:
     choices: tuple[str, ...] = ()
     length: int | None = None
     dynamic: bool = True
+    auto: bool = False
 
     @property
     def kind(self) -> type:
-        """The Python type of the value: bool, int, float, str, or list (of floats)."""
-        return type(self.default)
+        """The Python type of the value: bool, int, float, str, or list (of floats); float for an
+        ``auto`` parameter (its other value, :data:`AUTO`, is a string)."""
+        return float if self.auto else type(self.default)
 
 
 PARAMETERS: tuple[ParameterSpec, ...] = (
@@ -93,15 +96,55 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
     ParameterSpec("base_frame_id", "base", "frame_id of the outputs: the right arm's frame.", dynamic=False),
     ParameterSpec("sync.queue_size", 20, "Per-input queue of the approximate-time pairing.", 1, 10000),
     ParameterSpec("sync.slop_s", 0.002, "Largest stamp difference (s) of a right/left pair (strict).", 0.0, 1.0),
-    ParameterSpec("filter.model", "constant_jerk", "Integrator-chain model of each contact angle.", choices=MODELS),
-    ParameterSpec("filter.noise_rad", 1e-3, "Contact-angle measurement noise, standard deviation (rad).", 1e-7, 1.0),
-    ParameterSpec("filter.estimate_noise", False, "Estimate filter.noise_rad online from the measurements instead."),
+    ParameterSpec(
+        "filter.model",
+        AUTO,
+        "Integrator-chain model of each contact angle; 'auto': chosen from the data, per contact, as the motion goes.",
+        choices=(AUTO, *MODELS),
+    ),
+    ParameterSpec(
+        "filter.noise_rad",
+        AUTO,
+        "Contact-angle measurement noise, standard deviation (rad); 'auto': estimated from the data.",
+        1e-7,
+        1.0,
+        auto=True,
+    ),
+    ParameterSpec(
+        "filter.estimate_noise",
+        False,
+        "With a numeric filter.noise_rad: estimate it online from the measurements instead (legacy; "
+        "'auto' noise does this better).",
+    ),
     ParameterSpec(
         "filter.bandwidth_hz",
-        FilterConfig().bandwidth_hz,
-        "Bandwidth of the object's motion (Hz): sets the filter's process noise.",
+        AUTO,
+        "Bandwidth of the object's motion (Hz), which sets the filters' process noise; 'auto': chosen "
+        "from the data and followed as the motion changes (see filter.auto.*).",
         1e-3,
         500.0,
+        auto=True,
+    ),
+    ParameterSpec(
+        "filter.auto.min_hz",
+        FilterConfig().auto_min_hz,
+        "Lowest bandwidth (Hz) the auto tuning chooses.",
+        1e-3,
+        100.0,
+    ),
+    ParameterSpec(
+        "filter.auto.max_hz",
+        FilterConfig().auto_max_hz,
+        "Highest bandwidth (Hz) the auto tuning chooses (capped at half the sample rate).",
+        1e-2,
+        1e4,
+    ),
+    ParameterSpec(
+        "filter.auto.hazard_per_s",
+        FilterConfig().auto_hazard_per_s,
+        "How readily the auto bandwidth moves (1/s): higher follows changes sooner, lower is steadier.",
+        1e-3,
+        100.0,
     ),
     ParameterSpec(
         "filter.fixed_lag_s",
@@ -169,6 +212,8 @@ def check_parameter(name: str, value: Any) -> Any:
     spec = _SPECS.get(name)
     if spec is None:
         raise ParameterFileError(f"unknown parameter {name!r}; known: {', '.join(sorted(_SPECS))}")
+    if spec.auto and value == AUTO:
+        return AUTO
     value = _coerce(spec, value)
     numbers = value if isinstance(value, list) else [value] if spec.kind in (int, float) else []
     for number in numbers:
@@ -193,6 +238,8 @@ def _coerce(spec: ParameterSpec, value: Any) -> Any:
             raise ParameterFileError(f"{spec.name} must have {spec.length} elements, got {len(value)}")
         return [_number(spec.name, v) for v in value]
     if kind is float:
+        if spec.auto and isinstance(value, str):
+            raise ParameterFileError(f"{spec.name} must be '{AUTO}' or a number, got {value!r}")
         return _number(spec.name, value)
     if kind is bool and not isinstance(value, bool):
         raise ParameterFileError(f"{spec.name} must be true or false, got {value!r}")
@@ -283,22 +330,33 @@ def estimator_config(values: Mapping[str, Any]) -> EstimatorConfig:
         ValueError: values that are each in range but inconsistent together (e.g. overlapping arms).
     """
     full = default_values() | dict(values)
+
+    def number_or_none(name: str) -> float | None:
+        return None if full[name] == AUTO else full[name]
+
+    auto = {
+        "auto_min_hz": full["filter.auto.min_hz"],
+        "auto_max_hz": max(full["filter.auto.max_hz"], full["filter.auto.min_hz"] * 1.01),
+        "auto_hazard_per_s": full["filter.auto.hazard_per_s"],
+    }
     filter_config = FilterConfig(
         model=full["filter.model"],
-        noise_rad=full["filter.noise_rad"],
-        bandwidth_hz=full["filter.bandwidth_hz"],
+        noise_rad=number_or_none("filter.noise_rad"),
+        bandwidth_hz=number_or_none("filter.bandwidth_hz"),
         rate_noise_rad_s=full["filter.rate_noise_rad_s"],
         gap_s=full["filter.gap_s"],
         fixed_lag_s=full["filter.fixed_lag_s"],
         estimate_noise=full["filter.estimate_noise"],
         outlier_gate_sigma=full["filter.outlier_gate_sigma"],
+        **auto,
     )
     offset_filter = FilterConfig(
         model=full["filter.model"],
         noise_rad=full["arms.offset_noise_m"],
-        bandwidth_hz=full["filter.bandwidth_hz"],
+        bandwidth_hz=number_or_none("filter.bandwidth_hz"),
         gap_s=full["filter.gap_s"],
         fixed_lag_s=full["filter.fixed_lag_s"],
+        **auto,
     )
     return EstimatorConfig(
         geometry=ArmGeometry(

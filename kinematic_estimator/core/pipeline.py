@@ -39,7 +39,7 @@ from numpy.typing import NDArray
 
 from kinematic_estimator.core import kinematics
 from kinematic_estimator.core.config import EstimatorConfig
-from kinematic_estimator.core.differentiation import AngleFilter, UpdateStatus
+from kinematic_estimator.core.differentiation import AngleFilter, UpdateStatus, make_angle_filter
 from kinematic_estimator.core.pairing import ApproximateTimePairer, Pair, Side
 
 _T = TypeVar("_T")
@@ -145,10 +145,10 @@ class EstimatorPipeline:
     def reset(self) -> None:
         """Restart the filters, the pairing queues and the sliding reference (counters are kept)."""
         self._pairer.reset()
-        self._filters = [AngleFilter(self.config.filter), AngleFilter(self.config.filter)]
+        self._filters = [make_angle_filter(self.config.filter), make_angle_filter(self.config.filter)]
         self._offset_filters = [
-            AngleFilter(self.config.offset_filter),
-            AngleFilter(self.config.offset_filter),
+            make_angle_filter(self.config.offset_filter),
+            make_angle_filter(self.config.offset_filter),
         ]
         self._live_offset = False
         self._newest_ns: int | None = None

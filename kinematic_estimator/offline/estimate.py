@@ -29,7 +29,7 @@ import numpy as np
 
 from kinematic_estimator import conversions
 from kinematic_estimator.core.config import EstimatorConfig
-from kinematic_estimator.core.differentiation import smooth_rts
+from kinematic_estimator.core.differentiation import describe_filter, describe_record_tuning, smooth_record
 from kinematic_estimator.core.pairing import ApproximateTimePairer
 from kinematic_estimator.core.pipeline import EstimatorPipeline, FilteredSample, Side
 from kinematic_estimator.interface import (
@@ -61,6 +61,7 @@ class EstimateSummary:
     published: int = 0
     rejected: dict[str, int] = field(default_factory=dict)
     pairing: dict[str, int] = field(default_factory=dict)
+    tuning: list[str] = field(default_factory=list)  # per contact: what the filters chose
 
 
 class _Input(NamedTuple):
@@ -112,7 +113,7 @@ def _online(pipeline: EstimatorPipeline, inputs: Iterable[_Input]) -> Iterator[F
     yield from pipeline.flush()
 
 
-def _offline(pipeline: EstimatorPipeline, inputs: Iterable[_Input]) -> Iterator[FilteredSample]:
+def _offline(pipeline: EstimatorPipeline, inputs: Iterable[_Input], tunings: list[str]) -> Iterator[FilteredSample]:
     """Pair everything, smooth each contact over its whole record (RTS), read at the pair times.
 
     The pairs are kept as flat arrays (8 bytes a number), not as objects, until the smoother runs.
@@ -140,7 +141,8 @@ def _offline(pipeline: EstimatorPipeline, inputs: Iterable[_Input]) -> Iterator[
     blocks = np.empty((len(pair_ns), 3, 2))  # per pair: rows angle, rate, accel; columns right, left
     for side in (0, 1):
         stamps = np.frombuffer(member_stamps[side], dtype=np.int64)
-        smoothed = smooth_rts(stamps, np.frombuffer(angles[side], dtype=np.float64), config.filter)
+        smoothed, tuning = smooth_record(stamps, np.frombuffer(angles[side], dtype=np.float64), config.filter)
+        tunings.append(f"{('right', 'left')[side]}: {describe_record_tuning(tuning, config.filter)}")
         dt = (pair_ns - stamps) * 1e-9  # this contact's measurement may precede the pair's time
         blocks[:, 0, side] = smoothed[:, 0] + smoothed[:, 1] * dt + 0.5 * smoothed[:, 2] * dt**2
         blocks[:, 1, side] = smoothed[:, 1] + smoothed[:, 2] * dt
@@ -200,7 +202,7 @@ def estimate_bag(
             writer.write_raw(raw.topic, raw.data, raw.log_time_ns, raw.publish_time_ns)
 
         inputs = _counted(_inputs(reader, config, summary, copy), progress, total)
-        samples = _offline(pipeline, inputs) if offline else _online(pipeline, inputs)
+        samples = _offline(pipeline, inputs, summary.tuning) if offline else _online(pipeline, inputs)
         for batch in _batches(samples, BATCH):
             for estimate in pipeline.solve(batch):
                 summary.estimates += 1
@@ -210,6 +212,10 @@ def estimate_bag(
                     writer.write_raw(topics[topic], data, estimate.stamp_ns)
     summary.rejected.update(pipeline.counters.rejected)
     summary.pairing = pipeline.pairing_counters
+    if not offline:
+        summary.tuning = [
+            f"{name}: {describe_filter(f)}" for name, f in zip(("right", "left"), pipeline.filters, strict=True)
+        ]
     return summary
 
 

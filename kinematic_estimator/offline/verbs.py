@@ -113,6 +113,8 @@ class EstimateVerb(Verb):
         )
         if summary.rejected:
             print("rejected: " + ", ".join(f"{k} {v}" for k, v in sorted(summary.rejected.items())))
+        for line in summary.tuning:
+            print(f"tuning {line}")
         return 0
 
 
