@@ -42,6 +42,7 @@ __all__ = ["STREAM_NAMES", "InputStage", "Stream", "future_text"]
 #: Stream index -> name, as the diagnostics and log lines say it: right, left (the tactile sides), offset.
 STREAM_NAMES = (*SIDES, LEFT_OFFSET_TOPIC)
 _OFFSET = 2
+_SIDE_OF = (Side.RIGHT, Side.LEFT)
 #: One message read: (stamp ns, stream index, value, value, DDS reception time ns or 0).
 _Item = tuple[int, int, float | None, float | None, int]
 
@@ -168,7 +169,7 @@ class InputStage:
             self._reject("future_stamp", f"{name} input rejected: {future_text(stamp_ns, now_ns)}")
             return []
         self.streams[index].last_delay_s = (now_ns - stamp_ns) * 1e-9
-        event, samples = self._pipeline.add_angle(Side(index), stamp_ns, angle, rate)
+        event, samples = self._pipeline.add_angle(_SIDE_OF[index], stamp_ns, angle, rate)
         if event is InputEvent.TIME_JUMP:
             self._warn(f"time jumped backwards to {stamp_ns * 1e-9:.3f} s on the {name} input: filters reset", False)
         elif event is not InputEvent.QUEUED:

@@ -34,6 +34,7 @@ from numpy.typing import ArrayLike, NDArray
 
 __all__ = [
     "SLIDING_SIGN",
+    "UNUSABLE_FLAGS",
     "ArmGeometry",
     "KinematicsSolution",
     "Validity",
@@ -305,6 +306,15 @@ class Validity(enum.IntFlag):
         return cls.NONFINITE_INPUT | cls.SINGULAR | cls.NEGATIVE_LENGTH
 
 
+#: :meth:`Validity.unusable` as a plain int, for per-sample tests.
+UNUSABLE_FLAGS = int(Validity.unusable())
+_NEGATIVE_LENGTH, _SLIPPING_OFF_1, _SLIPPING_OFF_2 = (
+    int(Validity.NEGATIVE_LENGTH),
+    int(Validity.SLIPPING_OFF_1),
+    int(Validity.SLIPPING_OFF_2),
+)
+
+
 def validity_flags(
     theta: ArrayLike,
     l: ArrayLike,
@@ -485,12 +495,12 @@ def solve_one(
 
 
 def _flags_one(l1: float, l2: float, link_lengths_m: Sequence[float]) -> int:
-    flags = Validity.NEGATIVE_LENGTH if (l1 < 0.0 or l2 < 0.0) else Validity.VALID
+    flags = _NEGATIVE_LENGTH if (l1 < 0.0 or l2 < 0.0) else 0  # plain ints: IntFlag arithmetic costs ~1 us each
     if l1 > link_lengths_m[0]:
-        flags |= Validity.SLIPPING_OFF_1
+        flags |= _SLIPPING_OFF_1
     if l2 > link_lengths_m[1]:
-        flags |= Validity.SLIPPING_OFF_2
-    return int(flags)
+        flags |= _SLIPPING_OFF_2
+    return flags
 
 
 def _unusable_one(flag: Validity, margin: float) -> KinematicsSolution:

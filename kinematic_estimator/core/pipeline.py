@@ -98,7 +98,7 @@ class ObjectEstimate:
     @property
     def usable(self) -> bool:
         """False when no configuration number may be published (singular, non-finite, l < 0)."""
-        return int(self.solution.flags) & int(kinematics.Validity.unusable()) == 0
+        return int(self.solution.flags) & kinematics.UNUSABLE_FLAGS == 0
 
 
 @dataclass
@@ -386,7 +386,7 @@ class EstimatorPipeline:
     def _take_reference(
         self, theta: NDArray[np.float64], solution: kinematics.KinematicsSolution
     ) -> kinematics.KinematicsSolution:
-        usable = (solution.flags & int(kinematics.Validity.unusable())) == 0
+        usable = (solution.flags & kinematics.UNUSABLE_FLAGS) == 0
         if not np.any(usable):
             return solution
         first = int(np.argmax(usable))

@@ -59,6 +59,8 @@ _NOISE_MIN = 100  # samples needed before the online estimate replaces the confi
 _NOISE_EVERY = 100  # recompute the online noise estimate every this many samples
 
 _CACHE_SIZE = 8  # (F, Q) entries kept, keyed by dt_ns
+#: A prediction from the last sample: (dt ns, F's Taylor coefficients, predicted state, predicted covariance).
+_Prediction = tuple[int, tuple[float, ...], tuple[float, ...], tuple[float, ...]]
 
 _COUNTERS = ("accepted", "reinitialised", "duplicate", "out_of_order", "nonfinite", "outlier")
 
@@ -159,7 +161,9 @@ class AngleFilter:
         angle = float(angle_rad)
         rate = None if rate_rad_s is None else float(rate_rad_s)
         status = self._classify(stamp, angle, rate)
-        if status is UpdateStatus.ACCEPTED and self._is_outlier(stamp, angle):
+        # no q before the second sample after a start: no prediction to gate with yet
+        prediction = self._predict(stamp) if status is UpdateStatus.ACCEPTED and self._q_coef else None
+        if prediction is not None and self._is_outlier(angle, prediction):
             self._outliers_in_row += 1
             status = UpdateStatus.REJECTED_OUTLIER
             if self._outliers_in_row >= OUTLIER_RESTART:
@@ -172,7 +176,7 @@ class AngleFilter:
                 self._counts["accepted"] += 1
                 self._reinitialise(stamp, angle, rate)
             else:
-                self._step(stamp, angle, rate)
+                self._step(stamp, angle, rate, prediction)
             self._last = stamp
             if self._config.estimate_noise:
                 self._observe_noise(angle)
@@ -190,15 +194,21 @@ class AngleFilter:
             return UpdateStatus.REJECTED_OUT_OF_ORDER
         return UpdateStatus.ACCEPTED
 
-    def _is_outlier(self, stamp: int, angle: float) -> bool:
+    def _predict(self, stamp: int) -> _Prediction:
+        """The state and covariance predicted at ``stamp`` from the last sample (one per sample:
+        the outlier gate and the update share it)."""
+        dt_ns = stamp - self._last  # type: ignore[operator]
+        taylor, q = self._model(dt_ns)
+        return dt_ns, taylor, self._predict_mean(self._x, taylor), self._predict_cov(self._p, taylor, q)
+
+    def _is_outlier(self, angle: float, prediction: _Prediction) -> bool:
         """Whether the angle's innovation is beyond the gate (in predicted standard deviations)."""
         gate = self._config.outlier_gate_sigma
-        if gate <= 0.0 or not self._q_coef:  # no process noise yet: the second sample after a start
+        if gate <= 0.0:
             return False
-        taylor, q = self._model(stamp - self._last)  # type: ignore[operator]
-        predicted = self._predict_mean(self._x, taylor)[0]
-        variance = self._predict_cov(self._p, taylor, q)[0] + self._r
-        innovation = wrap_angle(angle - predicted)
+        _dt_ns, _taylor, x_pred, p_pred = prediction
+        variance = p_pred[0] + self._r
+        innovation = wrap_angle(angle - x_pred[0])
         return innovation * innovation > max(gate * gate * variance, OUTLIER_FLOOR_RAD * OUTLIER_FLOOR_RAD)
 
     def _reinitialise(self, stamp: int, angle: float, rate: float | None) -> None:
@@ -207,12 +217,13 @@ class AngleFilter:
             self._window.clear()
             self._window.append(LagEntry(stamp, self._x, self._p, None, ()))
 
-    def _step(self, stamp: int, angle: float, rate: float | None) -> None:
-        dt_ns = stamp - self._last  # type: ignore[operator]
-        self._note_interval(dt_ns)
-        taylor, q = self._model(dt_ns)
-        x_pred = self._predict_mean(self._x, taylor)
-        p_pred = self._predict_cov(self._p, taylor, q)
+    def _step(self, stamp: int, angle: float, rate: float | None, prediction: _Prediction | None) -> None:
+        """The Kalman update; ``prediction`` is the outlier gate's (None: there was none, no q yet)."""
+        q_coef = self._q_coef
+        self._note_interval(stamp - self._last)  # type: ignore[operator]
+        if prediction is None or self._q_coef is not q_coef:  # q set or moved with the nominal dt
+            prediction = self._predict(stamp)
+        _dt_ns, taylor, x_pred, p_pred = prediction
         x, p, first = self._angle_update(x_pred, p_pred, wrap_angle(angle - x_pred[0]), self._r)
         corrections: tuple[Correction, ...] = (first,)
         if rate is not None:
