@@ -1,24 +1,28 @@
-"""An rclpy executor that takes every queued message on each wake, from a wait set it builds once.
+"""An rclpy executor for nodes fed at kHz rates: a small wait set built once, every queued message taken.
 
 Why: rclpy's :class:`~rclpy.executors.SingleThreadedExecutor` rebuilds its wait set in Python on
 every wake -- each subscription, timer, client, service, guard condition and QoS-event waitable of
-every node (a node's parameter services alone are six) -- and runs each callback as a Task, one
-message per subscription per wake. For a node fed at 1 kHz that is most of its CPU time
-(``python -m bench.bench_node``: a textbook relay node spends several times the CPU per message of
-the same work here).
+every node (a node's parameter services alone are six) -- runs each callback as a Task and takes
+one message per subscription per wake. Measured here (``python -m bench.bench_node``), a textbook
+relay node spends most of its CPU on that; and even in C, ``rcl_wait`` costs per entity in the set
+(rmw_fastrtps attaches and detaches its condition to each one on every wait), so a node that waits
+on its dozen services at every message pays for them at every message.
 
 :class:`DrainingExecutor` is a SingleThreadedExecutor that
 
-* keeps the entity lists of its nodes until something changes (:meth:`wake`: a node added or
-  removed, an entity created or destroyed, a task created) and only refills the wait set on a wake;
+* waits on the *hot* entities only -- subscriptions, timers and its own guard conditions -- with a
+  wait set it keeps until something changes (:meth:`wake`: a node added or removed, an entity
+  created or destroyed, a task created);
 * takes **every** queued message of each ready subscription on a wake and calls its callback for
   each, as the base class would (message only, or message and message info; raw bytes for a raw
   subscription), without a Task per message;
 * calls one *drain* function for a group of subscriptions registered with :meth:`add_drain`
-  instead: it takes their messages itself (e.g. to merge two streams by stamp before using them);
-* serves timers, services, clients, guard conditions, QoS events, tasks and coroutine callbacks
-  through the base class's own machinery (:meth:`~rclpy.executors.Executor.wait_for_ready_callbacks`),
-  exactly as SingleThreadedExecutor does; they are rare next to messages.
+  instead: it takes their messages itself (e.g. to merge several streams before using them);
+* serves the *cold* entities -- services, clients, node guard conditions, QoS events, tasks and
+  coroutine callbacks -- through the base class's own machinery
+  (:meth:`~rclpy.executors.Executor.wait_for_ready_callbacks`), exactly as SingleThreadedExecutor
+  does, whenever a timer fires or something changed, and otherwise every ``cold_period_s``
+  (default 0.05 s): a service request waits at most that long for its answer.
 
 Single-threaded, like the class it extends: call ``spin`` / ``spin_once`` from one thread.
 """
@@ -26,12 +30,13 @@ Single-threaded, like the class it extends: call ``spin`` / ``spin_once`` from o
 from __future__ import annotations
 
 import inspect
+import time
 from collections.abc import Callable, Iterable
 from typing import Any
 
 from rclpy.context import Context
 from rclpy.exceptions import InvalidHandle
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor, TimeoutException
+from rclpy.executors import ExternalShutdownException, ShutdownException, SingleThreadedExecutor, TimeoutException
 from rclpy.guard_condition import GuardCondition
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
@@ -44,38 +49,21 @@ Drain = Callable[[], None]
 
 
 class _Plan:
-    """One wait's worth of entities, gathered from the nodes once; the wait set sized for them."""
+    """The hot entities of the nodes, gathered once, and a wait set sized for them."""
 
     def __init__(
         self, nodes: list[Node], drains: dict[Subscription, Drain], own_guards: list[GuardCondition], context: Context
     ) -> None:
         self.subscriptions = [s for n in nodes for s in n.subscriptions]
         self.timers = [t for n in nodes for t in n.timers]
-        self.clients = [c for n in nodes for c in n.clients]
-        self.services = [s for n in nodes for s in n.services]
-        self.guards = [g for n in nodes for g in n.guards]
-        self.waitables = [w for n in nodes for w in n.waitables]
-        counts = [len(self.subscriptions), len(self.guards) + len(own_guards), len(self.timers)]
-        counts += [len(self.clients), len(self.services), 0]
-        for waitable in self.waitables:
-            extra = waitable.get_num_entities()
-            counts[0] += extra.num_subscriptions
-            counts[1] += extra.num_guard_conditions
-            counts[2] += extra.num_timers
-            counts[3] += extra.num_clients
-            counts[4] += extra.num_services
-            counts[5] += extra.num_events
-        self.wait_set = _rclpy.WaitSet(*counts, context.handle)
-        self.handles = [
-            e.handle
-            for e in (*self.subscriptions, *self.guards, *own_guards, *self.timers, *self.clients, *self.services)
-        ]
+        self.wait_set = _rclpy.WaitSet(
+            len(self.subscriptions), len(own_guards), len(self.timers), 0, 0, 0, context.handle
+        )
+        self.handles = [e.handle for e in (*self.subscriptions, *own_guards, *self.timers)]
         self.add = (
             [self.wait_set.add_subscription] * len(self.subscriptions)
-            + [self.wait_set.add_guard_condition] * (len(self.guards) + len(own_guards))
+            + [self.wait_set.add_guard_condition] * len(own_guards)
             + [self.wait_set.add_timer] * len(self.timers)
-            + [self.wait_set.add_client] * len(self.clients)
-            + [self.wait_set.add_service] * len(self.services)
         )
         self.context_handle = context.handle
         # Per subscription pointer: a drain (called once per wake for its group), a (subscription,
@@ -88,20 +76,23 @@ class _Plan:
                 self.by_pointer[sub.handle.pointer] = None
             else:
                 self.by_pointer[sub.handle.pointer] = (sub, _wants_info(sub.callback))
-        self.guard_pointers = {g.handle.pointer: g for g in self.guards}
         self.changed_pointer = own_guards[0].handle.pointer
 
 
 class DrainingExecutor(SingleThreadedExecutor):
     """A SingleThreadedExecutor that waits on a wait set built once and takes subscriptions until empty."""
 
-    def __init__(self, *, context: Context | None = None) -> None:
+    def __init__(self, *, context: Context | None = None, cold_period_s: float = 0.05) -> None:
         super().__init__(context=context)
+        if not cold_period_s > 0.0:
+            raise ValueError(f"cold_period_s must be > 0, got {cold_period_s}")
         self._drains: dict[Subscription, Drain] = {}
         self._changed = GuardCondition(None, None, context=self.context)
         self._sigint = SignalHandlerGuardCondition(self.context)
         self._plan: _Plan | None = None
         self._stopped = False
+        self._cold_period_ns = round(cold_period_s * 1e9)
+        self._next_cold_ns = 0
 
     def add_drain(self, subscriptions: Iterable[Subscription], drain: Drain) -> None:
         """On a wake where any of ``subscriptions`` has messages, call ``drain()`` once (not their callbacks).
@@ -153,54 +144,48 @@ class DrainingExecutor(SingleThreadedExecutor):
         """Wait (at most ``timeout_sec``; None: until something happens) and serve everything ready."""
         if self._stopped:
             return
+        now_ns = time.monotonic_ns()
+        if now_ns >= self._next_cold_ns:
+            self._serve_the_rest()
+            if self._stopped:
+                return
         plan = self._plan
         if plan is None:
             plan = self._plan = _Plan(self.get_nodes(), self._drains, [self._changed, self._sigint], self.context)
         wait_set = plan.wait_set
-        timeout_ns = -1 if timeout_sec is None or timeout_sec < 0 else int(timeout_sec * 1e9)
-        entered: list[Any] = []
+        timeout_ns = self._next_cold_ns - now_ns
+        if timeout_sec is not None and timeout_sec >= 0:
+            timeout_ns = min(timeout_ns, int(timeout_sec * 1e9))
+        handles = plan.handles
+        entered = 0
         try:
-            for handle in plan.handles:
+            for handle in handles:
                 handle.__enter__()
-                entered.append(handle)
-            for waitable in plan.waitables:
-                waitable.__enter__()
-                entered.append(waitable)
+                entered += 1
             plan.context_handle.__enter__()
-            entered.append(plan.context_handle)
+            entered += 1
             wait_set.clear_entities()
-            for add, handle in zip(plan.add, plan.handles, strict=True):
+            for add, handle in zip(plan.add, handles, strict=True):
                 add(handle)
-            for waitable in plan.waitables:
-                waitable.add_to_wait_set(wait_set)
-            wait_set.wait(timeout_ns)
+            wait_set.wait(max(0, timeout_ns))
             if self._stopped:
                 return
             if not self.context.ok():
                 raise ExternalShutdownException()
             ready_subscriptions = wait_set.get_ready_entities("subscription")
-            delegate = bool(
-                wait_set.get_ready_entities("timer")
-                or wait_set.get_ready_entities("client")
-                or wait_set.get_ready_entities("service")
+            cold = bool(wait_set.get_ready_entities("timer")) or plan.changed_pointer in wait_set.get_ready_entities(
+                "guard_condition"
             )
-            for pointer in wait_set.get_ready_entities("guard_condition"):
-                guard = plan.guard_pointers.get(pointer)
-                if guard is not None:  # a node's guard: the base class must see it triggered
-                    guard.trigger()
-                    delegate = True
-                elif pointer == plan.changed_pointer:
-                    delegate = True  # a task may be waiting for the base class
-            if not delegate:
-                delegate = any(w.is_ready(wait_set) for w in plan.waitables)
         finally:
-            for item in reversed(entered):
-                item.__exit__(None, None, None)
+            if entered > len(handles):
+                plan.context_handle.__exit__(None, None, None)
+            for handle in reversed(handles[: min(entered, len(handles))]):
+                handle.__exit__(None, None, None)
         drained: set[Drain] = set()
         for pointer in ready_subscriptions:
             target = plan.by_pointer.get(pointer, None)
             if target is None:
-                delegate = True
+                cold = True
             elif isinstance(target, tuple):
                 _take_all(*target)
             elif target not in drained:
@@ -208,15 +193,17 @@ class DrainingExecutor(SingleThreadedExecutor):
                 target()
             if self._plan is not plan:  # a callback created or destroyed something: what is left wakes us again
                 return
-        if delegate:
+        if cold:  # a timer fired, a task waits, a coroutine callback has a message: the base class serves them
             self._serve_the_rest()
 
     def _serve_the_rest(self) -> None:
-        """Everything the base class serves that is ready now (one pass of its own wait set)."""
+        """Everything the base class serves that is ready now (one pass of its own wait set, which
+        holds every entity), then the next such pass in ``cold_period_s`` at the latest."""
+        self._next_cold_ns = time.monotonic_ns() + self._cold_period_ns
         while True:
             try:
                 handler, _entity, _node = self.wait_for_ready_callbacks(timeout_sec=0)
-            except TimeoutException:
+            except (TimeoutException, ShutdownException):
                 return
             handler()
             if handler.exception() is not None:
