@@ -41,6 +41,11 @@ backwards. Extra elements of ``JointState.position``/``velocity`` are ignored (o
 message). Inputs that DDS dropped before we took them (best effort: we fell behind) are counted
 as ``<side> lost in transport`` from the publisher's sequence numbers (WARN).
 
+On SIGINT or SIGTERM (Ctrl-C, ``ros2 launch`` ending, ``docker stop``) the node finishes before it
+goes: it uses what is still queued on its inputs, publishes /diagnostics once more -- so the last
+diagnostics account for every input it took -- and gives its reliable outputs up to 2 s to be
+acknowledged by their subscribers (a recorder gets the last estimates too).
+
 Start-up errors -- a parameter out of range, of the wrong type, or a parameter file rcl cannot
 parse -- end the node with one line on stderr and exit code 2; undeclared parameters are ignored,
 as in every ROS node, with a warning naming them. At run time a parameter change is checked in
@@ -55,11 +60,11 @@ import sys
 from collections.abc import Sequence
 from typing import Any
 
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PointStamped
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
+from rclpy.duration import Duration
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -101,11 +106,14 @@ from kinematic_estimator.interface import (
 from kinematic_estimator.output_encoder import OutputEncoder
 from kinematic_estimator.tactile_inputs import InputStage
 from msg_tools.executor import DrainingExecutor
-from msg_tools.ros_node import descriptor, run_node
+from msg_tools.ros_node import descriptor, run_node, stop_on_signals
 
 __all__ = ["EstimatorNode", "StartupError", "main", "spin"]
 
 _SIDES = {Side.RIGHT: SIDES[0], Side.LEFT: SIDES[1]}
+_STOP_POLL_S = 0.1  # a SIGINT/SIGTERM is seen within this (its handler runs between waits)
+#: At the end, how long the reliable outputs may take to be acknowledged by their subscribers.
+FINISH_ACK_TIMEOUT_S = 2.0
 
 
 class StartupError(RuntimeError):
@@ -218,6 +226,16 @@ class EstimatorNode(Node):
         callbacks: use this message, then everything queued behind it."""
         self._inputs.take_one(index, data, info)
         self.drain_inputs()
+
+    def finish(self) -> None:
+        """Before the node goes: use what is still queued on the inputs, publish the diagnostics
+        once more (their counters then account for every input taken), and give the reliable
+        outputs up to :data:`FINISH_ACK_TIMEOUT_S` to reach their subscribers."""
+        self.drain_inputs()
+        self._publish_diagnostics()
+        deadline = Duration(seconds=FINISH_ACK_TIMEOUT_S)
+        for publisher in (*self._publishers_out.values(), self._diag_pub):
+            publisher.wait_for_all_acked(deadline)
 
     def _warn(self, text: str, throttle: bool) -> None:
         if throttle:
@@ -405,11 +423,18 @@ _FLAG_LEVELS = (
 
 
 def spin(node: EstimatorNode) -> int:
-    """Spin the node on a :class:`~msg_tools.executor.DrainingExecutor` that drains its inputs."""
+    """Spin the node on a :class:`~msg_tools.executor.DrainingExecutor` that drains its inputs,
+    until SIGINT or SIGTERM; then :meth:`EstimatorNode.finish` (rclpy started without its own
+    signal handlers, see :func:`main`, so the context is still there to finish with)."""
     executor = DrainingExecutor(context=node.context)
     executor.add_drain(node.input_subscriptions, node.drain_inputs)
+    executor.add_node(node)
     try:
-        rclpy.spin(node, executor)
+        with stop_on_signals() as stop:
+            while not stop.is_set() and node.context.ok():
+                executor.spin_once(timeout_sec=_STOP_POLL_S)
+            if node.context.ok():
+                node.finish()
     finally:
         executor.shutdown()
     return 0
@@ -426,6 +451,7 @@ def main(args: list[str] | None = None) -> int:
         args=args,
         startup_errors=(StartupError, ParameterFileError),
         run=spin,
+        signals=False,
     )
 
 

@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import contextlib
 import functools
-import signal
 import sys
 import threading
 import time
@@ -39,6 +38,7 @@ import yaml
 from msg_tools.bag import BagWriter
 from msg_tools.errors import UnknownMessageTypeError
 from msg_tools.executor import DrainingExecutor
+from msg_tools.ros_node import stop_on_signals
 from msg_tools.transport import SequenceGaps
 from msg_tools.typesupport import get_message_class, message_definition, normalize_type_name
 from msg_tools.yaml_echo import get_field, message_to_csv_row, message_to_yaml
@@ -62,23 +62,6 @@ def absolute_topic(name: str) -> str:
 # --------------------------------------------------------------------------------------------
 # Shared: a private rclpy context, signal handling
 # --------------------------------------------------------------------------------------------
-
-
-@contextlib.contextmanager
-def _stop_on_signals() -> Iterator[threading.Event]:
-    """An event set by SIGINT/SIGTERM for the duration of the block (handlers restored after)."""
-    stop = threading.Event()
-    if threading.current_thread() is not threading.main_thread():
-        yield stop
-        return
-    previous = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
-    for sig in previous:
-        signal.signal(sig, lambda _signum, _frame: stop.set())
-    try:
-        yield stop
-    finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
 
 
 @contextlib.contextmanager
@@ -298,7 +281,7 @@ def record(
     deadline = None if duration_s is None else time.monotonic() + duration_s
     # signal handlers outermost: a second SIGINT while the bag closes does not cut it short
     with (
-        _stop_on_signals() as stop,
+        stop_on_signals() as stop,
         BagWriter(out_bag, overwrite=overwrite) as writer,
         _ros_node(RECORD_NODE_NAME) as (node, executor),
     ):
@@ -355,7 +338,7 @@ def echo_topic(
         FieldPathError: ``field`` does not name a field of the topic's type.
     """
     name = absolute_topic(topic)
-    with _stop_on_signals() as stop, _ros_node(ECHO_NODE_NAME) as (node, executor):
+    with stop_on_signals() as stop, _ros_node(ECHO_NODE_NAME) as (node, executor):
         types = _wait_for_type(node, executor, name, timeout_s, stop)
         if stop.is_set():
             return 0

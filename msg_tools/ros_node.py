@@ -12,9 +12,12 @@ line.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import re
+import signal
 import sys
-from collections.abc import Callable, Mapping, Sequence
+import threading
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from typing import Any
 
 import rclpy
@@ -24,8 +27,9 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescri
 from rclpy.executors import ExternalShutdownException
 from rclpy.impl.implementation_singleton import rclpy_implementation
 from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
 
-__all__ = ["PARAMETER_ERRORS", "descriptor", "rcl_error_text", "run_node"]
+__all__ = ["PARAMETER_ERRORS", "descriptor", "rcl_error_text", "run_node", "stop_on_signals"]
 
 #: What ``declare_parameter`` raises for an override of the wrong type or out of its range.
 PARAMETER_ERRORS: tuple[type[Exception], ...] = (
@@ -64,6 +68,29 @@ def rcl_error_text(exc: Exception) -> str:
     return re.sub(r", at \S+:\d+", "", " ".join(str(exc).split()))
 
 
+@contextlib.contextmanager
+def stop_on_signals() -> Iterator[threading.Event]:
+    """An event set by SIGINT/SIGTERM for the duration of the block (handlers restored after).
+
+    For a program that must finish its work when told to stop (close a bag, publish its last
+    outputs): rclpy's own handlers would shut its context down at once. Start rclpy without them
+    (``run_node(..., signals=False)``, or ``rclpy.init(signal_handler_options=NO)``) and poll the
+    event between ``spin_once`` calls. Outside the main thread the event is never set.
+    """
+    stop = threading.Event()
+    if threading.current_thread() is not threading.main_thread():
+        yield stop
+        return
+    previous = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+    for sig in previous:
+        signal.signal(sig, lambda _signum, _frame: stop.set())
+    try:
+        yield stop
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
 def _spin(node: Node) -> int:
     rclpy.spin(node)
     return 0
@@ -80,6 +107,7 @@ def run_node(
     refusal: str = "refusing to start: ",
     run: Callable[[Any], int] = _spin,
     run_errors: Mapping[type[BaseException], tuple[str, int]] | None = None,
+    signals: bool = True,
 ) -> int:
     """The ``main()`` of a node: returns its exit status.
 
@@ -94,12 +122,17 @@ def run_node(
             (status 0). Ctrl-C and an external shutdown end it with status 0.
         run_errors: errors of ``run`` that end the process with one line ``<name>: <prefix><error>``
             and the given status, e.g. ``{BagError: ("cannot replay: ", 1)}``.
+        signals: False starts rclpy without its SIGINT/SIGTERM handlers (which shut the context
+            down at once): ``run`` then stops on :func:`stop_on_signals` and can finish its work.
     """
     argv = list(sys.argv if args is None else args)
     parser = argparse.ArgumentParser(prog=name, description=description, epilog=epilog or None)
     try:
         parser.parse_args(rclpy.utilities.remove_ros_args(argv)[1:])  # --help; anything else is a usage error
-        rclpy.init(args=argv)
+        if signals:
+            rclpy.init(args=argv)
+        else:
+            rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
     except rclpy_implementation.RCLError as exc:  # e.g. a parameter file rcl's YAML parser refuses
         print(f"{name}: {refusal}{rcl_error_text(exc)}", file=sys.stderr)
         return 2

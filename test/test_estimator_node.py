@@ -8,6 +8,7 @@ node's path to its numbers -- messages, pairing, filtering, the pipeline -- is i
 from __future__ import annotations
 
 import math
+import signal
 from pathlib import Path
 
 import numpy as np
@@ -416,6 +417,25 @@ def test_moving_arms_enter_the_rates(probe: Probe, tmp_path: Path) -> None:
         feed.publish(traj.stamps_ns, traj.measured, sc.rate_hz, offsets=traj.offset)
         assert feed.wait_outputs(len(traj.stamps_ns) - 2)
     assert_matches_truth(feed.configs, traj, truth, warmup_s=0.5, tol=(2e-4, 3e-2, 0.8))
+
+
+def test_sigint_finishes_first_every_input_taken_is_out_and_counted(probe: Probe, tmp_path: Path) -> None:
+    """Told to stop right after its inputs were delivered, the node still uses them all, and its
+    last /diagnostics (published on the way out) accounts for every one."""
+    sc = scenario(rate_hz=1000.0, duration_s=0.5)
+    traj = trajectory(sc, CONFIG.geometry.left_arm_offset_m)
+    params = {"publish_markers": False, "diagnostics_period_s": 1.0, **reliable_inputs()}
+    with start_node(NODE, ros_args(params), tmp_path / "node.log") as process:
+        feed = Feed(probe, tmp_path)
+        feed.samples(traj.stamps_ns, traj.measured, 4000.0)  # faster than it runs: a backlog at the end
+        feed.run()  # returns once the node's input queues hold (acknowledged) every message
+        process.send_signal(signal.SIGINT)
+        assert process.wait(20) == 0
+    probe.spin_for(0.5)
+    count = len(traj.stamps_ns)
+    assert len(feed.configs) == count == len(feed.joints)
+    pairing = values(feed.latest_status("pairing"))
+    assert (pairing["received_right"], pairing["received_left"], pairing["published"]) == (str(count),) * 3
 
 
 def test_bad_parameter_file_is_refused_with_a_clear_message(tmp_path: Path) -> None:
