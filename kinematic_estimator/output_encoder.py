@@ -38,22 +38,19 @@ _ENCAPSULATION = b"\x00\x01\x00\x00"  # plain CDR, little endian (what rclpy wri
 
 
 class _CdrPacker:
-    """Packs one message of a fixed shape: constant byte runs and value groups, in one struct call."""
+    """Packs one message of a fixed shape: a template holding the constants, the value groups
+    packed into it at their offsets."""
 
-    def __init__(self, fmt: str, items: Sequence[bytes | int]) -> None:
-        self._struct = struct.Struct(fmt)
-        self._items = tuple(items)
+    def __init__(self, template: bytes, groups: Sequence[tuple[int, struct.Struct]]) -> None:
+        self._template = template
+        self._groups = tuple(groups)
 
-    def pack(self, *groups: Sequence[float | int]) -> bytes:
+    def pack(self, *values: Sequence[float | int]) -> bytes:
         """The message's bytes, given each value group in layout order."""
-        args: list[object] = []
-        values = iter(groups)
-        for item in self._items:
-            if isinstance(item, bytes):
-                args.append(item)
-            else:
-                args.extend(next(values))
-        return self._struct.pack(*args)
+        out = bytearray(self._template)
+        for (offset, layout), group in zip(self._groups, values, strict=True):
+            layout.pack_into(out, offset, *group)
+        return bytes(out)
 
 
 class _CdrPlan:
@@ -65,20 +62,19 @@ class _CdrPlan:
     """
 
     def __init__(self) -> None:
-        self._format = ["<"]
-        self._items: list[bytes | int] = []
-        self._run = bytearray(_ENCAPSULATION)
+        self._template = bytearray(_ENCAPSULATION)
+        self._groups: list[tuple[int, struct.Struct]] = []
         self._offset = 0
 
     def _align(self, size: int) -> None:
         pad = -self._offset % size
-        self._run += bytes(pad)
+        self._template += bytes(pad)
         self._offset += pad
 
     def u32(self, value: int) -> None:
         """A constant uint32 (a sequence length, a zero Duration field)."""
         self._align(4)
-        self._run += struct.pack("<I", value)
+        self._template += struct.pack("<I", value)
         self._offset += 4
 
     def strings(self, texts: Sequence[str]) -> None:
@@ -91,28 +87,20 @@ class _CdrPlan:
         """A constant string (length with the terminating NUL, bytes, NUL)."""
         data = text.encode("utf-8") + b"\x00"
         self.u32(len(data))
-        self._run += data
+        self._template += data
         self._offset += len(data)
 
     def group(self, codes: str) -> None:
         """A group of values per message, struct ``codes`` of one alignment (e.g. ``iI``, ``7d``)."""
         layout = struct.Struct("<" + codes)
         self._align(struct.calcsize(codes.lstrip("0123456789")[0]))
-        self._close_run()
-        self._format.append(codes)
-        self._items.append(len(layout.unpack(bytes(layout.size))))
+        self._groups.append((len(self._template), layout))
+        self._template += bytes(layout.size)
         self._offset += layout.size
-
-    def _close_run(self) -> None:
-        if self._run:
-            self._format.append(f"{len(self._run)}s")
-            self._items.append(bytes(self._run))
-            self._run = bytearray()
 
     def compile(self) -> _CdrPacker:
         """The packer of this layout."""
-        self._close_run()
-        return _CdrPacker("".join(self._format), self._items)
+        return _CdrPacker(bytes(self._template), self._groups)
 
 
 def _configuration_plan(frame_id: str, with_rates: bool) -> _CdrPacker:

@@ -198,8 +198,10 @@ class InputStage:
         clock reads 0 (before the first /clock message) and nothing has been accepted yet.
         """
         last = self._last_accepted_ns.get(kind)
-        references = [t for t in (now_ns if now_ns > 0 else None, last) if t is not None]
-        if references and stamp_ns - max(references) > self._pipeline.config.time_jump_threshold_ns:
+        reference = now_ns if now_ns > 0 else last
+        if last is not None and last > reference:  # type: ignore[operator]
+            reference = last
+        if reference is not None and stamp_ns - reference > self._pipeline.config.time_jump_threshold_ns:
             return False
         self._last_accepted_ns[kind] = stamp_ns
         return True
