@@ -443,9 +443,9 @@ def solve_one(
     shape (2,)); eqs. 11, 15, 18 solved by Cramer's rule as in :func:`link_lengths`.
     """
     offset = geometry.left_arm_offset_m if left_arm_offset_m is None else left_arm_offset_m
-    inputs = (*theta, *theta_rate, *theta_accel, *offset, *left_arm_offset_rate, *left_arm_offset_accel)
-    if not all(math.isfinite(v) for v in inputs):
-        return _unusable_one(Validity.NONFINITE_INPUT, math.nan)
+    for v in (*theta, *theta_rate, *theta_accel, *offset, *left_arm_offset_rate, *left_arm_offset_accel):
+        if not math.isfinite(v):
+            return _unusable_one(Validity.NONFINITE_INPUT, math.nan)
     r = geometry.arm_radius_m
     (t1, t2), (w1, w2), (a1, a2) = theta, theta_rate, theta_accel
     s1, s2, c1, c2 = math.sin(t1), math.sin(t2), math.cos(t1), math.cos(t2)
@@ -473,24 +473,36 @@ def solve_one(
     g1, g2 = solve_a(-rhs_x, -rhs_y)  # eq. 18
     flags = _flags_one(l1, l2, geometry.link_lengths_m)
     j11, j21 = -r * s1 - l1 * c1, r * c1 - l1 * s1  # eq. 14's matrix, first column
-    return KinematicsSolution(
-        l=np.array((l1, l2)),
-        l_rate=np.array((v1, v2)),
-        l_accel=np.array((g1, g2)),
-        d=np.array((l1 - l_ref[0] + r * (t1 - theta_ref[0]), l2 - l_ref[1] - r * (t2 - theta_ref[1]))),  # eq. 12
-        d_rate=np.array((v1 + r * w1, v2 - r * w2)),  # eq. 16
-        d_accel=np.array((g1 + r * a1, g2 - r * a2)),  # eq. 19
-        p3=np.array((r * c1 - l1 * s1, r * s1 + l1 * c1)),  # eq. 7
-        p3_rate=np.array((j11 * w1 - s1 * v1, j21 * w1 + c1 * v1)),  # eq. 14
-        p3_accel=np.array(  # eq. 17
-            (
+    rows = np.array(  # one array, each quantity a row of it (a view): numpy's cost per call, once
+        (
+            (l1, l2),
+            (v1, v2),
+            (g1, g2),
+            (l1 - l_ref[0] + r * (t1 - theta_ref[0]), l2 - l_ref[1] - r * (t2 - theta_ref[1])),  # eq. 12
+            (v1 + r * w1, v2 - r * w2),  # eq. 16
+            (g1 + r * a1, g2 - r * a2),  # eq. 19
+            (r * c1 - l1 * s1, r * s1 + l1 * c1),  # eq. 7
+            (j11 * w1 - s1 * v1, j21 * w1 + c1 * v1),  # eq. 14
+            (  # eq. 17
                 j11 * a1 - s1 * g1 + (-r * c1 + l1 * s1) * q1 - 2.0 * c1 * w1 * v1,
                 j21 * a1 + c1 * g1 + (-r * s1 - l1 * c1) * q1 - 2.0 * s1 * w1 * v1,
-            )
-        ),
-        q3=np.array(t2 - t1),
+            ),
+            (t2 - t1, margin),
+        )
+    )
+    return KinematicsSolution(
+        l=rows[0],
+        l_rate=rows[1],
+        l_accel=rows[2],
+        d=rows[3],
+        d_rate=rows[4],
+        d_accel=rows[5],
+        p3=rows[6],
+        p3_rate=rows[7],
+        p3_accel=rows[8],
+        q3=rows[9, 0, ...],  # 0-d views, as np.array(x) would give
         flags=np.array(flags, dtype=np.int64),
-        singularity_margin=np.array(margin),
+        singularity_margin=rows[9, 1, ...],
     )
 
 
