@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import math
 
-from rclpy.qos import QoSProfile, qos_profile_sensor_data
+from rclpy.qos import DurabilityPolicy, QoSProfile, qos_profile_sensor_data
 
 from kinematic_estimator.core.config import INPUT_MODES
 
@@ -114,8 +114,11 @@ PASSIVE_JOINT_NAME = "passive_joint"
 
 #: Reliable, keep-last: a slow consumer cannot grow the node's memory beyond this many samples per
 #: topic, and a consumer (``msg_tools record``) that stalls for up to 1 s of 1 kHz outputs still
-#: gets every one.
-OUTPUT_QOS = QoSProfile(depth=1000)
+#: gets every one. Transient local: a subscriber that asks for it (a recorder adapting to the
+#: offered QoS, as rosbag2 and ``msg_tools record`` do) and matches late -- discovery takes its time
+#: on a loaded computer -- still gets the samples it missed, up to that depth; a volatile one (the
+#: default) gets live samples only, as before.
+OUTPUT_QOS = QoSProfile(depth=1000, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 MARKERS_QOS = QoSProfile(depth=10)
 DIAGNOSTICS_QOS = QoSProfile(depth=10)
 #: Markers are for eyes: at most one MarkerArray per this much stamp time (~30 Hz), whatever the

@@ -45,6 +45,7 @@ def test_qos_is_sensor_data_in_and_reliable_keep_last_out() -> None:
     assert (i.INPUT_QOS.history, i.INPUT_QOS.depth) == (HistoryPolicy.KEEP_LAST, 1000)  # 1 s at 1 kHz, drained
     assert i.OUTPUT_QOS.reliability == ReliabilityPolicy.RELIABLE
     assert (i.OUTPUT_QOS.history, i.OUTPUT_QOS.depth) == (HistoryPolicy.KEEP_LAST, 1000)
+    assert i.OUTPUT_QOS.durability == DurabilityPolicy.TRANSIENT_LOCAL  # a late recorder still gets them
 
 
 def test_absolute_names_resolve_as_ros_resolves_them() -> None:

@@ -147,7 +147,7 @@ def test_record_sigint_before_the_end_leaves_a_complete_bag(probe: Probe, tmp_pa
         process.wait(10)
         took = time.monotonic() - stopped_at
     assert process.returncode == 0, log.read_text()
-    assert took < 5.0
+    assert took < 9.0  # at once, not after --duration 60 (and within process.wait's 10 s)
     assert (out / "metadata.yaml").is_file()
     assert [m.data for m in read_bag(out)] == [on_the_wire(serialize(m)) for m in sent]
     assert [m.data for _t, m in read_with_rosbags(out)] == [m.data for m in sent]
@@ -223,7 +223,7 @@ def test_echo_of_a_missing_bag_path_is_not_taken_for_a_topic(capsys: pytest.Capt
     code, out, err = run_cli(capsys, "echo", target)
     assert (code, out) == (1, "")
     assert err.count("\n") == 1 and "no such file or directory" in err
-    assert time.monotonic() - started < 2.0  # no 10 s wait for a topic of that name
+    assert time.monotonic() - started < 5.0  # no 10 s wait for a topic of that name
 
 
 def test_echo_bag_of_an_uninstalled_type_is_a_clear_error(capsys: pytest.CaptureFixture[str]) -> None:

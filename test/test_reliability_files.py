@@ -134,9 +134,9 @@ def _make_bomb(work_dir: Path) -> bytes:
 def test_zip_bomb_is_damage_read_in_bounded_memory(tmp_path: Path) -> None:
     bomb = zip_bomb(tmp_path / "bomb.mcap")
     assert bomb.stat().st_size < 40_000
-    started = time.monotonic()
+    started = time.process_time()  # the work done (CPU time), whatever else the machine runs
     got, error = read_all(bomb)
-    assert time.monotonic() - started < 2.0
+    assert time.process_time() - started < 2.0
     assert got == [] and isinstance(error, BagCorruptError) and "more than the" in str(error)
     process = subprocess.Popen(
         [sys.executable, "-m", "msg_tools.cli", "echo", str(bomb)],
@@ -202,7 +202,7 @@ def test_byte_flips_raise_only_bag_errors_through_reading_and_decoding(
         data[start + int(where * (end - start))] ^= mask
     path = tmp_path_factory.mktemp("flip") / "flipped.mcap"
     path.write_bytes(bytes(data))
-    started = time.monotonic()
+    started = time.process_time()  # the work done (CPU time), whatever else the machine runs
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", BagWarning)
         try:
@@ -211,7 +211,7 @@ def test_byte_flips_raise_only_bag_errors_through_reading_and_decoding(
                     assert isinstance(msg, JointState)
         except BagError:
             pass  # the documented outcome; any other exception fails the test
-    assert time.monotonic() - started < 2.0
+    assert time.process_time() - started < 2.0
 
 
 @settings(max_examples=150, deadline=None, derandomize=True, database=None, suppress_health_check=list(HealthCheck))

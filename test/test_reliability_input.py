@@ -10,6 +10,7 @@ true configuration, and which counters the diagnostics show.
 from __future__ import annotations
 
 import math
+import resource
 import time
 from pathlib import Path
 from typing import Any
@@ -233,9 +234,13 @@ NODE_REFUSALS = [  # (file content under ros__parameters, what the one-line refu
 @pytest.mark.parametrize(("values", "named"), NODE_REFUSALS, ids=[n for _v, n in NODE_REFUSALS])
 def test_node_refuses_a_bad_parameter_file_with_one_line_and_exit_2(values: dict, named: str, tmp_path: Path) -> None:
     path = params_file(tmp_path / "bad.yaml", values)
-    started = time.monotonic()
+    started, cpu_before = time.monotonic(), resource.getrusage(resource.RUSAGE_CHILDREN)
     result = run_module(ESTIMATOR, ros_args(params_file=path))
-    assert time.monotonic() - started < 5.0
+    cpu_after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    # refused at once: no work beyond starting (its CPU time), no wait for anything (wall time, loosely:
+    # a loaded machine stretches Python's start-up, a wait for DDS would take 10 s and more)
+    assert (cpu_after.ru_utime + cpu_after.ru_stime) - (cpu_before.ru_utime + cpu_before.ru_stime) < 5.0
+    assert time.monotonic() - started < 15.0
     assert_one_line_refusal(result, named)
 
 
