@@ -23,9 +23,9 @@
 
 ``python -m bench.node_driver costs --pairs 5000``
     In-process, without DDS delivery or an executor: an ``EstimatorNode`` is created and fed the
-    serialised messages of 1 kHz pairs through its input callback, as an executor would hand them
-    over; one JSON line with its CPU per pair and, from cProfile, where that goes by stage. Its CPU
-    per pair over DDS minus this is what the executor and the middleware cost.
+    serialised messages of 1 kHz pairs (``use_raw_inputs``: what its drain does with the messages it
+    took, a pair per wake); one JSON line with its CPU per pair and, from cProfile, where that goes
+    by stage. Its CPU per pair over DDS minus this is what the executor and the middleware cost.
 
 Both clocks are CLOCK_MONOTONIC, system-wide on Linux, so the two processes' times compare directly.
 """
@@ -308,7 +308,7 @@ def _costs(args: argparse.Namespace) -> int:
     rclpy.init(args=["node_driver", "--ros-args", "-p", "publish_markers:=false"])
     try:
         node = EstimatorNode()
-        feed = node.on_input_message  # what an executor without drains calls per message
+        feed = node.use_raw_inputs  # what a drain does with the messages it took, one pair per wake
         profiler = cProfile.Profile()
         start = per_pair = 0.0
         for seq, (right, left) in enumerate(zip(segment.right, segment.left, strict=True), 1):
@@ -317,8 +317,9 @@ def _costs(args: argparse.Namespace) -> int:
             elif seq == warmup + args.pairs + 1:
                 per_pair = (time.process_time() - start) / args.pairs
                 profiler.enable()
-            feed(0, right, {"publication_sequence_number": seq})
-            feed(1, left, {"publication_sequence_number": seq})
+            received = time.monotonic_ns()
+            info = {"publication_sequence_number": seq, "received_timestamp": received}
+            feed(([(right, info)], [(left, {**info, "received_timestamp": received + 1})], ()))
         profiler.disable()
         spent, stages = stage_times(profiler, _cost_stage, "other")
         node.destroy_node()

@@ -221,6 +221,11 @@ class EstimatorNode(Node):
         """Take and use every queued input message; publish what became due."""
         self._inputs.drain()
 
+    def use_raw_inputs(self, messages: Sequence[Sequence[tuple[bytes, dict[str, Any]]]]) -> None:
+        """Use raw input messages (CDR bytes, message info; one sequence per input: right, left,
+        arm offset) as if they had been taken from the subscriptions: in-process drivers, benchmarks."""
+        self._inputs.use_raw(messages)
+
     def on_input_message(self, index: int, data: bytes, info: dict[str, Any]) -> None:
         """Input ``index`` (0 right, 1 left, 2 arm offset) from an executor that calls subscription
         callbacks: use this message, then everything queued behind it."""

@@ -22,7 +22,7 @@ are those of :func:`~kinematic_estimator.conversions.angle_sample` /
 from __future__ import annotations
 
 import heapq
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -102,7 +102,16 @@ class InputStage:
     # -- taking ----------------------------------------------------------------------------
     def drain(self) -> None:
         """Take every queued message of every input and use them, in the order they arrived."""
-        batches = [self._take(index) for index in range(3)]
+        self._use_batches([self._take(index) for index in range(3)])
+
+    def use_raw(self, messages: Sequence[Sequence[tuple[bytes, dict[str, Any]]]]) -> None:
+        """Use raw messages (CDR bytes, message info) as if :meth:`drain` had taken them: one
+        sequence per input (right, left, arm offset), each in its arrival order."""
+        self._use_batches(
+            [[i for i in (self._read(k, *m) for m in batch) if i is not None] for k, batch in enumerate(messages)]
+        )
+
+    def _use_batches(self, batches: list[list[_Item]]) -> None:
         nonempty = [b for b in batches if b]
         if not nonempty:
             return
