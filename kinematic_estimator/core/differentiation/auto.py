@@ -60,8 +60,9 @@ __all__ = [
     "make_angle_filter",
 ]
 
-#: Bandwidth (Hz) of the exact filter that serves the first samples after a (re)start.
-START_BANDWIDTH_HZ = 5.0
+#: Bandwidth (Hz) of the exact filter that serves the first samples after a (re)start (the fixed
+#: default of earlier versions, chosen by measurement on the paper's motion; also the prior's centre).
+START_BANDWIDTH_HZ = 6.0
 
 #: Duration (s) of the start-up: then the bank takes over.
 START_S = 0.1
@@ -132,7 +133,6 @@ class AutoAngleFilter(AngleFilter):
         )
         self._bank: BandwidthBank | None = None
         self._start: list[tuple[int, float]] = []
-        self._prediction: tuple[int | None, float] = (None, 0.0)  # (stamp, angle) computed by the gate
         super().__init__(start_config)
 
     # -- what it chose -----------------------------------------------------------------------
@@ -177,10 +177,19 @@ class AutoAngleFilter(AngleFilter):
         self._bank = None
         self._start = [(stamp, angle)]
 
-    def _step(self, stamp: int, angle: float, rate: float | None) -> None:
+    def _predict(self, stamp: int) -> tuple[int, tuple[float, ...], tuple[float, ...], tuple[float, ...]]:
+        """The base class's one prediction per sample; with the bank: ``(dt_ns, (), (angle,),
+        (innovation variance,))`` of the output's members (what the gate and the update need)."""
         bank = self._bank
         if bank is None:
-            super()._step(stamp, angle, rate)
+            return super()._predict(stamp)
+        dt_ns = stamp - self._last  # type: ignore[operator]
+        return dt_ns, (), (bank.predicted_angle(dt_ns),), (bank.innovation_std**2,)
+
+    def _step(self, stamp: int, angle: float, rate: float | None, prediction: tuple | None) -> None:
+        bank = self._bank
+        if bank is None:
+            super()._step(stamp, angle, rate, prediction)
             previous = self._start[-1][1]
             self._start.append((stamp, unwrap_angle(previous, angle)))
             if len(self._start) >= START_SAMPLES and stamp - self._start[0][0] >= START_S * 1e9:
@@ -188,7 +197,7 @@ class AutoAngleFilter(AngleFilter):
             return
         dt_ns = stamp - self._last  # type: ignore[operator]
         self._note_interval(dt_ns)
-        predicted = self._prediction[1] if self._prediction[0] == stamp else bank.predicted_angle(dt_ns)
+        predicted = prediction[2][0] if prediction is not None and not prediction[1] else bank.predicted_angle(dt_ns)
         bank.step(stamp, dt_ns, predicted + wrap_angle(angle - predicted))
 
     def _refresh_q(self) -> None:
@@ -209,17 +218,14 @@ class AutoAngleFilter(AngleFilter):
         self._bank = bank
         self._start = []
 
-    def _is_outlier(self, stamp: int, angle: float) -> bool:
-        bank = self._bank
-        if bank is None:
-            return super()._is_outlier(stamp, angle)
+    def _is_outlier(self, angle: float, prediction: tuple) -> bool:
+        if self._bank is None or prediction[1]:  # the start-up filter's own prediction
+            return super()._is_outlier(angle, prediction)
         gate = self._config.outlier_gate_sigma
         if gate <= 0.0:
             return False
-        predicted = bank.predicted_angle(stamp - self._last)  # type: ignore[operator]
-        self._prediction = (stamp, predicted)
-        innovation = wrap_angle(angle - predicted)
-        limit = max(gate * bank.innovation_std, OUTLIER_FLOOR_RAD)
+        innovation = wrap_angle(angle - prediction[2][0])
+        limit = max(gate * math.sqrt(prediction[3][0]), OUTLIER_FLOOR_RAD)
         return abs(innovation) > limit
 
     def state_at(self, stamp_ns: int) -> NDArray[np.float64] | None:
