@@ -34,9 +34,12 @@ from msg_tools.errors import UnknownMessageTypeError
 
 __all__ = [
     "CdrLayout",
+    "FieldLayout",
+    "ValueField",
     "apply_layout",
     "cdr_layout",
     "cdr_size",
+    "field_layout",
     "find_definition_file",
     "get_message_class",
     "message_definition",
@@ -197,12 +200,28 @@ class _UnsupportedTypeError(Exception):
     """Internal: a field type whose CDR size is not computed here (wstring, long double)."""
 
 
-class _Layout:
-    """Walks a message's XCDR1 layout: end offset and the alignment gaps on the way."""
+class ValueField(NamedTuple):
+    """One basic value (or fixed run of basic values) of a serialised message.
 
-    def __init__(self) -> None:
+    ``path``: where it is in the message (``header.stamp.sec``, ``position``, ``markers[2].points[1].x``);
+    ``offset``: its first byte in the serialised bytes (the 4-byte encapsulation header included);
+    ``typename``: the rosidl basic type (``double``, ``int32``, ...); ``count``: elements (1 for a
+    single value; the length of a basic-type sequence or array).
+    """
+
+    path: str
+    offset: int
+    typename: str
+    count: int
+
+
+class _Layout:
+    """Walks a message's XCDR1 layout: end offset, the alignment gaps and (if asked) the values on the way."""
+
+    def __init__(self, record_values: bool = False) -> None:
         self.offset = 0
         self.gaps: list[tuple[int, int]] = []
+        self.values: list[ValueField] | None = [] if record_values else None
 
     def align(self, size: int) -> None:
         aligned = -(-self.offset // size) * size
@@ -210,47 +229,50 @@ class _Layout:
             self.gaps.append((self.offset, aligned))
             self.offset = aligned
 
-    def basic(self, typename: str, count: int = 1) -> None:
+    def basic(self, typename: str, count: int = 1, path: str | None = None) -> None:
+        """``count`` values of a basic type; recorded as a value under ``path`` (None: structure)."""
         size = _BASIC_SIZES.get(typename)
         if size is None:
             raise _UnsupportedTypeError(typename)
         self.align(size)
+        if self.values is not None and path is not None and count:
+            self.values.append(ValueField(path, 4 + self.offset, typename, count))
         self.offset += count * size
 
-    def value(self, value: object, slot: object) -> None:
+    def value(self, value: object, slot: object, path: str) -> None:
         from rosidl_parser import definition as d
 
         if isinstance(slot, d.BasicType):
-            self.basic(slot.typename)
+            self.basic(slot.typename, 1, path)
         elif isinstance(slot, d.AbstractString):
             self.align(4)
             self.offset += 4 + len(str(value).encode("utf-8")) + 1
         elif isinstance(slot, d.NamespacedType):
-            self.message(value)
+            self.message(value, path + ".")
         elif isinstance(slot, d.AbstractNestedType):
-            self.nested(value, slot)
+            self.nested(value, slot, path)
         else:
             raise _UnsupportedTypeError(type(slot).__name__)
 
-    def nested(self, items: Any, slot: Any) -> None:
+    def nested(self, items: Any, slot: Any, path: str) -> None:
         from rosidl_parser import definition as d
 
         if isinstance(slot, d.AbstractSequence):
-            self.basic("uint32")
+            self.basic("uint32")  # the length: structure, not a value
         if not len(items):
             return  # an empty sequence adds no element alignment
         if isinstance(slot.value_type, d.BasicType):
-            self.basic(slot.value_type.typename, len(items))
+            self.basic(slot.value_type.typename, len(items), path)
             return
-        for item in items:
-            self.value(item, slot.value_type)
+        for index, item in enumerate(items):
+            self.value(item, slot.value_type, f"{path}[{index}]")
 
-    def message(self, msg: Any) -> None:
+    def message(self, msg: Any, prefix: str = "") -> None:
         fields = msg.get_fields_and_field_types()
         if not fields:
             self.offset += 1  # rosidl gives empty structures one uint8 member
         for name, slot in zip(fields, msg.SLOT_TYPES, strict=True):
-            self.value(getattr(msg, name), slot)
+            self.value(getattr(msg, name), slot, prefix + name)
 
 
 class CdrLayout(NamedTuple):
@@ -276,6 +298,33 @@ def cdr_layout(msg: object) -> CdrLayout:
     except _UnsupportedTypeError as exc:
         raise TypeError(f"cannot compute the CDR size of a {type_name_of(msg)} field of type {exc}") from None
     return CdrLayout(4 + layout.offset, tuple(layout.gaps))
+
+
+class FieldLayout(NamedTuple):
+    """:class:`CdrLayout` and, in layout order, every basic value of the message (:class:`ValueField`).
+
+    The bytes that are neither padding (``gaps``) nor values are the message's structure: the
+    encapsulation header, string lengths and contents, sequence lengths.
+    """
+
+    size: int
+    gaps: tuple[tuple[int, int], ...]
+    values: tuple[ValueField, ...]
+
+
+def field_layout(msg: object) -> FieldLayout:
+    """The exact XCDR1 layout of ``msg`` with the place of each of its basic values.
+
+    Raises:
+        TypeError: ``msg`` has a field type whose size is not computed here (``wstring``).
+    """
+    layout = _Layout(record_values=True)
+    try:
+        layout.message(msg)
+    except _UnsupportedTypeError as exc:
+        raise TypeError(f"cannot compute the CDR layout of a {type_name_of(msg)} field of type {exc}") from None
+    assert layout.values is not None
+    return FieldLayout(4 + layout.offset, tuple(layout.gaps), tuple(layout.values))
 
 
 def apply_layout(data: bytes, layout: CdrLayout) -> bytes:

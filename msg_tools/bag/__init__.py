@@ -42,6 +42,7 @@ Modules (one way down: records <- mcap_file <- reader; metadata; writer; info):
 * :mod:`~msg_tools.bag.info` -- :func:`format_info` (``ros2 bag info``).
 """
 
+from msg_tools.bag.batch import MessageBatch
 from msg_tools.bag.info import format_info
 from msg_tools.bag.metadata import METADATA_VERSION, BagInfo, TopicInfo
 from msg_tools.bag.reader import BagReader, RawMessage, bag_info, decode_message
@@ -54,6 +55,7 @@ __all__ = [
     "BagReader",
     "BagWarning",
     "BagWriter",
+    "MessageBatch",
     "RawMessage",
     "TopicInfo",
     "bag_info",

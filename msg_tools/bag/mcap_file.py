@@ -17,8 +17,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, BinaryIO
 
+import numpy as np
 from mcap.opcode import Opcode
 
+from msg_tools.bag.batch import chunk_table
 from msg_tools.bag.records import (
     FOOTER,
     LAST_SPEC_OPCODE,
@@ -289,6 +291,108 @@ class McapFile:
                 raise DamageError(f"file is shorter than its chunk index says ({self.size} bytes)")
             for j, msg in enumerate(tables.chunk(body, whole=True)):
                 heapq.heappush(heap, (msg.log_time, 1, (key, j), msg))
+
+    @property
+    def indexed(self) -> bool:
+        """True when the file has a valid summary (its chunks can be read as batches)."""
+        return self.index is not None
+
+    def batch_tables(
+        self, topic_of: dict[str, int], topics: frozenset[str] | None, start: int | None, end: int | None
+    ) -> Iterator[tuple[bytes, tuple[np.ndarray, ...]]]:
+        """:meth:`messages` of an indexed file a chunk at a time (chunks that overlap in time merged).
+
+        Yields (buffer, (topic index, log time, publish time, payload offset, payload size)), the
+        messages in the order :meth:`messages` gives them: by log time, then chunk, then place in
+        the chunk. ``topic_of`` maps topic names to the indices to give. BagCorruptError at damage.
+        """
+        count = 0
+        try:
+            for buffer, table in self._indexed_tables(topic_of, topics, start, end):
+                yield buffer, table
+                count += table[0].size
+        except DamageError as exc:
+            raise BagCorruptError(self.path, str(exc), count) from None
+        except OSError as exc:
+            raise BagCorruptError(self.path, f"read failed: {exc}", count) from None
+
+    def _indexed_tables(
+        self, topic_of: dict[str, int], topics: frozenset[str] | None, start: int | None, end: int | None
+    ) -> Iterator[tuple[bytes, tuple[np.ndarray, ...]]]:
+        assert self.index is not None
+        lookup = np.full(1 << 16, -1, dtype=np.int32)
+        wanted = np.zeros(1 << 16, dtype=bool)
+        for cid, channel in self.index.channels.items():
+            lookup[cid] = topic_of.get(channel.topic, -1)
+            wanted[cid] = topics is None or channel.topic in topics
+        refs = [
+            (number, ref)
+            for number, ref in enumerate(self.index.chunks)
+            if not (start is not None and ref.message_end_time < start)
+            and not (end is not None and ref.message_start_time > end)
+            and not (ref.channel_ids and not wanted[sorted(ref.channel_ids)].any())
+        ]
+        tables = RecordTables(self.index.schemas, self.index.channels)
+        group: list[tuple[int, ChunkIndex]] = []
+        group_end = -1
+        for number, ref in [*refs, (-1, None)]:  # type: ignore[list-item]
+            if ref is not None and (not group or ref.message_start_time <= group_end):
+                group.append((number, ref))
+                group_end = max(group_end, ref.message_end_time)
+                continue
+            if group:
+                merged = self._group_table(group, tables, lookup, wanted, start, end)
+                if merged[1][0].size:
+                    yield merged
+            group, group_end = [(number, ref)], (ref.message_end_time if ref is not None else -1)
+
+    def _group_table(
+        self,
+        group: list[tuple[int, ChunkIndex]],
+        tables: RecordTables,
+        lookup: np.ndarray,
+        wanted: np.ndarray,
+        start: int | None,
+        end: int | None,
+    ) -> tuple[bytes, tuple[np.ndarray, ...]]:
+        """One group of chunks that overlap in time: its messages merged as the heap of :meth:`_indexed` would."""
+        buffers, parts, base = [], [], 0
+        for number, ref in group:
+            size = ref.chunk_length - RECORD_HEADER.size
+            body = self._read(ref.chunk_start_offset + RECORD_HEADER.size, size)
+            if len(body) != size:
+                raise DamageError(f"file is shorter than its chunk index says ({self.size} bytes)")
+            data, positions = tables.chunk_positions(body, whole=True)
+            channel, log_time, publish_time, offset, length = chunk_table(data, positions)
+            known = np.isin(channel, np.fromiter(tables.channels, np.int64, len(tables.channels)))
+            if not known.all():
+                raise DamageError(f"message refers to unknown channel id {int(channel[~known][0])}")
+            if log_time.size and (log_time.min() < ref.message_start_time or log_time.max() > ref.message_end_time):
+                raise DamageError("chunk holds messages outside the time range its index gives")
+            keep = wanted[channel]
+            if start is not None:
+                keep &= log_time >= start
+            if end is not None:
+                keep &= log_time <= end
+            place = np.arange(channel.size)
+            parts.append(
+                (
+                    log_time[keep],
+                    np.full(int(keep.sum()), number),
+                    place[keep],
+                    lookup[channel[keep]],
+                    publish_time[keep],
+                    offset[keep] + base,
+                    length[keep],
+                )
+            )
+            buffers.append(data)
+            base += len(data)
+        columns = [np.concatenate(column) for column in zip(*parts, strict=True)]
+        log_time, number, place, topic, publish_time, offset, length = columns
+        order = np.lexsort((place, number, log_time))
+        buffer = buffers[0] if len(buffers) == 1 else b"".join(buffers)
+        return buffer, (topic[order], log_time[order], publish_time[order], offset[order], length[order])
 
     def _scan(self, on_channel: Callable[[Channel], None] | None = None) -> Iterator[Message]:
         """Messages in file order (sorted within chunks), reading records from the start.

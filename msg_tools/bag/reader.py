@@ -13,14 +13,15 @@ from __future__ import annotations
 
 import contextlib
 import heapq
+import itertools
 import os
 import re
 import warnings
 from collections.abc import Iterator, Sequence
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from msg_tools.bag.batch import MessageBatch, RawMessage
 from msg_tools.bag.mcap_file import McapFile
 from msg_tools.bag.metadata import BagInfo, Metadata, TopicInfo, read_metadata
 from msg_tools.bag.records import Channel, Message
@@ -36,17 +37,6 @@ from msg_tools.errors import (
 from msg_tools.typesupport import get_message_class
 
 __all__ = ["BagReader", "RawMessage", "bag_info", "decode_message"]
-
-
-@dataclass(frozen=True, slots=True)
-class RawMessage:
-    """One serialised message as stored in the bag."""
-
-    topic: str
-    type: str
-    data: bytes
-    log_time_ns: int
-    publish_time_ns: int
 
 
 def _natural_key(name: str) -> list[Any]:
@@ -241,6 +231,47 @@ class BagReader(contextlib.AbstractContextManager):
                 msg.publish_time,
             )
 
+    def batches(
+        self, start_ns: int | None = None, end_ns: int | None = None, size: int = 4096
+    ) -> Iterator[MessageBatch]:
+        """:meth:`messages` as :class:`MessageBatch` es: the same messages, in the same order.
+
+        Files with a valid summary whose time ranges follow one another (a recording split by
+        rosbag2) are read a chunk at a time, chunks that overlap in time merged, with no object per
+        message. Otherwise (a file without summary, files that overlap in time) the messages of
+        :meth:`messages` are grouped ``size`` at a time. Times must be below 2**63 ns.
+
+        Raises:
+            BagCorruptError: after the intact messages, when a data file is damaged (the other
+                files are read to the end first, as :meth:`messages` does).
+        """
+        if self._closed:
+            raise BagError(f"{self._path}: reader is closed")
+        names = tuple(t.name for t in self._info.topics)
+        types = tuple(t.type for t in self._info.topics)
+        if not self._chunk_wise():
+            yield from _grouped(self.messages(start_ns, end_ns), names, types, size)
+            return
+        topic_of = {name: i for i, name in enumerate(names)}
+        errors: list[BagCorruptError] = []
+        for file in self._files:
+            try:
+                for buffer, table in file.batch_tables(topic_of, self._topics, start_ns, end_ns):
+                    yield MessageBatch(buffer, names, types, *table)
+            except BagCorruptError as exc:
+                errors.append(exc)
+        if errors:
+            for other in errors[1:]:
+                errors[0].add_note(f"also: {other}")
+            raise errors[0]
+
+    def _chunk_wise(self) -> bool:
+        """True when every file is indexed and each file's messages all come after the previous one's."""
+        if not all(file.indexed for file in self._files):
+            return False
+        spans = [(f.stats.start, f.stats.end) for f in self._files if f.stats.start is not None]
+        return all(a[1] < b[0] for a, b in itertools.pairwise(spans))
+
     def decoded(self, start_ns: int | None = None, end_ns: int | None = None) -> Iterator[tuple[RawMessage, Any]]:
         """Like :meth:`messages`, each paired with its rclpy message object.
 
@@ -268,6 +299,23 @@ class BagReader(contextlib.AbstractContextManager):
                 ) from None
             self._classes[raw.type] = cls
         return cls
+
+
+def _grouped(
+    messages: Iterator[RawMessage], names: tuple[str, ...], types: tuple[str, ...], size: int
+) -> Iterator[MessageBatch]:
+    """Batches of ``size`` messages; on an error, the messages before it come out first."""
+    while True:
+        group: list[RawMessage] = []
+        try:
+            group.extend(itertools.islice(messages, size))
+        except BaseException:
+            if group:
+                yield MessageBatch.from_messages(group, names, types)
+            raise
+        if not group:
+            return
+        yield MessageBatch.from_messages(group, names, types)
 
 
 def _merge_sources(sources: list[Iterator[Message]]) -> Iterator[Message]:

@@ -50,6 +50,7 @@ __all__ = [
     "chunk_data",
     "decompress",
     "lenient_type",
+    "message_positions",
     "opcode_name",
     "parse_channel",
     "parse_chunk_index",
@@ -329,6 +330,32 @@ def records(data: bytes, whole: bool) -> Iterator[tuple[int, bytes]]:
         pos += length
 
 
+def message_positions(data: bytes, whole: bool, on_record: Callable[[int, bytes], object]) -> list[int]:
+    """Offsets of the Message records in uncompressed chunk data, in file order; the other records
+    go to ``on_record(opcode, body)``. Stops at a cut if not ``whole`` (as :func:`records`)."""
+    positions: list[int] = []
+    unpack, head = RECORD_HEADER.unpack_from, RECORD_HEADER.size
+    pos, size = 0, len(data)
+    message = Opcode.MESSAGE
+    while pos < size:
+        if size - pos < head:
+            if whole:
+                raise DamageError("chunk ends inside a record header")
+            break
+        opcode, length = unpack(data, pos)
+        end = pos + head + length
+        if end > size:
+            if whole:
+                raise DamageError(f"{opcode_name(opcode)} record overruns its chunk")
+            break
+        if opcode == message:
+            positions.append(pos)
+        else:
+            on_record(opcode, data[pos + head : end])
+        pos = end
+    return positions
+
+
 class RecordTables:
     """Schema and channel tables being built while reading records."""
 
@@ -358,6 +385,12 @@ class RecordTables:
         elif opcode < 0x80:
             raise DamageError(f"unexpected {opcode_name(opcode)} record inside a chunk")
         return None
+
+    def chunk_positions(self, content: bytes, whole: bool) -> tuple[bytes, list[int]]:
+        """A chunk's uncompressed data and the offsets of its Message records (the other records
+        taken in as :meth:`record` does)."""
+        data = chunk_data(content, whole)
+        return data, message_positions(data, whole, self.record)
 
     def chunk(self, content: bytes, whole: bool) -> list[Message]:
         """The messages of a chunk, sorted by log time (stable)."""

@@ -20,10 +20,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import yaml
 from mcap.exceptions import UnsupportedCompressionError
 from mcap.writer import CompressionType, Writer
+from numpy.typing import ArrayLike, NDArray
 
+from msg_tools.bag.mcap_writer import McapWriter
 from msg_tools.bag.metadata import TopicInfo, metadata_document, qos_list
 from msg_tools.errors import BagError, BagExistsError
 from msg_tools.typesupport import message_definition, normalize_type_name, serialize, type_name_of
@@ -32,6 +35,7 @@ __all__ = ["BagWriter"]
 
 _U64_MAX = 2**64 - 1
 _COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
+_CHUNK_COMPRESSION = {CompressionType.ZSTD: "zstd", CompressionType.LZ4: "lz4", CompressionType.NONE: ""}
 
 
 @functools.cache
@@ -100,12 +104,8 @@ class BagWriter(contextlib.AbstractContextManager):
         self._end: int | None = None
         self._closed = False
         self._file = open(self.path / self.file_name, "wb")  # noqa: SIM115 - closed by close()
-        self._mcap = Writer(
-            self._file,
-            chunk_size=chunk_size,
-            compression=best_compression() if compression is None else _COMPRESSION[compression],
-            enable_crcs=True,
-        )
+        kind = best_compression() if compression is None else _COMPRESSION[compression]
+        self._mcap = McapWriter(self._file, chunk_size=chunk_size, compression=_CHUNK_COMPRESSION[kind])
         self._mcap.start(profile="ros2", library="msg_tools (mcap python)")
         self._flushed = self._file.tell()
 
@@ -192,16 +192,53 @@ class BagWriter(contextlib.AbstractContextManager):
             raise BagError(f"topic {topic!r} was not added; call add_topic() first")
         log_time = _check_time("log_time_ns", log_time_ns)
         publish_time = log_time if publish_time_ns is None else _check_time("publish_time_ns", publish_time_ns)
-        self._mcap.add_message(
-            channel_id=entry.channel_id,
-            log_time=log_time,
-            data=bytes(data),
-            publish_time=publish_time,
-            sequence=entry.count & 0xFFFFFFFF,
-        )
+        self._mcap.add_message(entry.channel_id, log_time, bytes(data), publish_time, entry.count & 0xFFFFFFFF)
         entry.count += 1
         self._start = log_time if self._start is None else min(self._start, log_time)
         self._end = log_time if self._end is None else max(self._end, log_time)
+        self._flush_chunks()
+
+    def write_rows(
+        self,
+        topics: list[str] | tuple[str, ...],
+        payloads: list[NDArray[np.uint8]] | tuple[NDArray[np.uint8], ...],
+        log_times_ns: ArrayLike,
+        publish_times_ns: ArrayLike | None = None,
+    ) -> None:
+        """Write rows of serialised messages at once: row k is one message on each of ``topics`` (added
+        ones), in that order, at ``log_times_ns[k]``; ``payloads[j]`` holds topic j's (rows, size_j) bytes.
+
+        The same bag as :meth:`write_raw` for each message in row order, without a Python call per
+        message (about 0.1 us a message instead of 8).
+        """
+        self._check_open()
+        entries = []
+        for topic in topics:
+            entry = self._topics.get(topic)
+            if entry is None:
+                raise BagError(f"topic {topic!r} was not added; call add_topic() first")
+            entries.append(entry)
+        log = np.asarray(log_times_ns)
+        if log.dtype.kind not in "iu" or log.ndim != 1:
+            raise ValueError(f"log_times_ns must be a 1-D array of integer nanoseconds, got {log.dtype}")
+        publish = log if publish_times_ns is None else np.asarray(publish_times_ns)
+        if publish.shape != log.shape or publish.dtype.kind not in "iu":
+            raise ValueError("publish_times_ns must be integer nanoseconds of the shape of log_times_ns")
+        if log.size == 0:
+            return
+        for name, times in (("log_times_ns", log), ("publish_times_ns", publish)):
+            if times.min() < 0:
+                raise ValueError(f"{name} must be integer numbers of nanoseconds in [0, 2**64)")
+        for j, payload in enumerate(payloads):
+            if payload.dtype != np.uint8 or payload.ndim != 2 or payload.shape[0] != log.size:
+                raise ValueError(f"payloads[{j}] must be ({log.size}, size) uint8, got {payload.dtype} {payload.shape}")
+        sequences = [(entry.count + np.arange(log.size, dtype=np.int64)) & 0xFFFFFFFF for entry in entries]
+        self._mcap.add_rows([e.channel_id for e in entries], list(payloads), log, publish, sequences)
+        for entry in entries:
+            entry.count += log.size
+        first, last = int(log.min()), int(log.max())
+        self._start = first if self._start is None else min(self._start, first)
+        self._end = last if self._end is None else max(self._end, last)
         self._flush_chunks()
 
     def _flush_chunks(self) -> None:
