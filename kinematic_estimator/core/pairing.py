@@ -36,8 +36,12 @@ from __future__ import annotations
 import dataclasses
 import enum
 import threading
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Generic, TypeVar
+
+import numpy as np
+from numpy.typing import NDArray
 
 __all__ = [
     "ApproximateTimePairer",
@@ -147,6 +151,46 @@ class ApproximateTimePairer(Generic[T]):
             self._enqueue(side, stamp_ns, item)
             pair = self._match(side, stamp_ns)
             return ([] if pair is None else [pair]), None
+
+    def add_run(self, sides: NDArray[np.integer], stamps_ns: NDArray[np.int64], item: Callable[[int], T]) -> int:
+        """Offer messages while they pair two by two; return how many were taken (an even number).
+
+        The fast path of a bag's two streams: with both queues empty, messages ``2k`` and ``2k + 1``
+        pair at once when they come from different sides, their stamps differ by less than the slop
+        and both are newer than every stamp seen so far (so neither is a duplicate, out of order or
+        late). Taking the longest prefix of such couples does exactly what :meth:`add` would do for
+        each of its messages: pair ``k`` is (message ``2k``, message ``2k + 1``) at the later stamp,
+        and nothing is queued or dropped. The caller offers the rest with :meth:`add`.
+
+        Args:
+            sides: :class:`Side` of each message (M,).
+            stamps_ns: their stamps (M,).
+            item: the item of message ``i`` (asked for the last pair's two only).
+        """
+        with self._lock:
+            if self._queues[0] or self._queues[1] or self._slop_ns <= 0:
+                return 0
+            couples = len(stamps_ns) // 2
+            first, second = stamps_ns[0 : 2 * couples : 2], stamps_ns[1 : 2 * couples : 2]
+            pair_ns = np.maximum(first, second)
+            seen = [s for s in (*self._newest, self._last_pair and self._last_pair.stamp_ns) if s is not None]
+            before = np.concatenate(([max(seen) if seen else np.iinfo(np.int64).min], pair_ns[:-1]))
+            ok = (sides[0 : 2 * couples : 2] != sides[1 : 2 * couples : 2]) & (np.abs(first - second) < self._slop_ns)
+            ok &= np.minimum(first, second) > before
+            taken = couples if ok.all() else int(np.argmin(ok))
+            if taken == 0:
+                return 0
+            right_count = int(np.count_nonzero(sides[: 2 * taken] == Side.RIGHT))
+            self.counters.received_right += right_count
+            self.counters.received_left += 2 * taken - right_count
+            self.counters.paired += taken
+            last = 2 * taken - 2
+            right_at = last if sides[last] == Side.RIGHT else last + 1
+            left_at = 2 * last + 1 - right_at
+            right_ns, left_ns = int(stamps_ns[right_at]), int(stamps_ns[left_at])
+            self._newest = [right_ns, left_ns]
+            self._last_pair = Pair(max(right_ns, left_ns), right_ns, left_ns, item(right_at), item(left_at))
+            return 2 * taken
 
     def reset(self) -> None:
         """Forget queues and stamps (for time jumps); the cleared messages count as unpaired."""

@@ -28,11 +28,8 @@ read-only (3, 2) block for every sample, frozen records are filled without their
 from __future__ import annotations
 
 import collections
-import enum
 import math
-from collections.abc import Iterable, Sequence
-from dataclasses import dataclass, field
-from typing import TypeVar
+from collections.abc import Sequence
 
 import numpy as np
 from numpy.typing import NDArray
@@ -41,77 +38,26 @@ from kinematic_estimator.core import kinematics
 from kinematic_estimator.core.config import EstimatorConfig
 from kinematic_estimator.core.differentiation import AngleFilter, UpdateStatus
 from kinematic_estimator.core.pairing import ApproximateTimePairer, Pair, Side
-
-_T = TypeVar("_T")
+from kinematic_estimator.core.samples import (
+    FilteredBatch,
+    FilteredSample,
+    InputEvent,
+    ObjectEstimate,
+    PipelineCounters,
+    frozen,
+    propagate,
+    solution_rows,
+    stack_samples,
+)
 
 __all__ = [
     "EstimatorPipeline",
+    "FilteredBatch",
     "FilteredSample",
     "InputEvent",
     "ObjectEstimate",
     "Side",
 ]
-
-
-class InputEvent(enum.Enum):
-    """What became of one input message (besides being queued for pairing)."""
-
-    QUEUED = "queued"
-    NONFINITE = "nonfinite"
-    DUPLICATE = "duplicate"
-    OUT_OF_ORDER = "out_of_order"
-    LATE = "late"
-    TIME_JUMP = "time_jump"
-    IGNORED = "ignored"
-
-
-@dataclass(frozen=True)
-class FilteredSample:
-    """Both contacts' filtered state at one output time; arrays of shape (2,).
-
-    ``warming_up`` is true while either filter has run less than the warm-up time since its
-    (re)start: its angle is good, its rate and acceleration not yet.
-    """
-
-    stamp_ns: int
-    theta: NDArray[np.float64]
-    theta_rate: NDArray[np.float64]
-    theta_accel: NDArray[np.float64]
-    offset: NDArray[np.float64]
-    offset_rate: NDArray[np.float64]
-    offset_accel: NDArray[np.float64]
-    warming_up: bool
-
-
-@dataclass(frozen=True)
-class ObjectEstimate:
-    """One output sample: the filtered angles and everything eqs. 7, 11-19 give from them."""
-
-    sample: FilteredSample
-    solution: kinematics.KinematicsSolution
-
-    @property
-    def stamp_ns(self) -> int:
-        """The measurement time this estimate is for (ns)."""
-        return self.sample.stamp_ns
-
-    @property
-    def usable(self) -> bool:
-        """False when no configuration number may be published (singular, non-finite, l < 0)."""
-        return int(self.solution.flags) & int(kinematics.Validity.unusable()) == 0
-
-
-@dataclass
-class PipelineCounters:
-    """Running totals for diagnostics; every input is accounted for in exactly one place."""
-
-    received: list[int] = field(default_factory=lambda: [0, 0])
-    rejected: collections.Counter[str] = field(default_factory=collections.Counter)
-    time_jumps: int = 0
-    filter_restarts: int = 0
-    estimates: int = 0
-    flagged: collections.Counter[str] = field(default_factory=collections.Counter)
-    dropped_on_reset: int = 0
 
 
 class EstimatorPipeline:
@@ -237,6 +183,126 @@ class EstimatorPipeline:
         self._pending_ns.clear()
         return samples
 
+    def add_angles(
+        self,
+        sides: NDArray[np.integer],
+        stamps_ns: NDArray[np.int64],
+        angles_rad: NDArray[np.float64],
+        rates_rad_s: NDArray[np.float64] | None = None,
+        has_rate: NDArray[np.bool_] | None = None,
+    ) -> FilteredBatch:
+        """:meth:`add_angle` for each message, in order: the samples now due as one batch, the same
+        numbers, bit for bit, and the same counters.
+
+        Runs of messages that pair two by two (:meth:`ApproximateTimePairer.add_run`) go through
+        the filters' :meth:`AngleFilter.update_batch` and come out as arrays, when there is no
+        fixed lag and no live offset; every other message goes through :meth:`add_angle`.
+
+        Args:
+            sides, stamps_ns, angles_rad: per message (M,).
+            rates_rad_s, has_rate: the measured rates and which messages have one (default: all
+                do if rates are given).
+        """
+        stamps = np.asarray(stamps_ns, dtype=np.int64)
+        angles = np.asarray(angles_rad, dtype=np.float64)
+        sides = np.asarray(sides)
+        rates = None if rates_rad_s is None else np.asarray(rates_rad_s, dtype=np.float64)
+        if rates is not None and has_rate is None:
+            has_rate = np.ones(stamps.size, dtype=bool)
+        parts: list[FilteredBatch] = []
+        one_by_one: list[FilteredSample] = []
+        i = 0
+        while i < stamps.size:
+            taken, batch = self._fast_run(sides, stamps, angles, rates, has_rate, i)
+            if taken:
+                parts += [FilteredBatch.from_samples(one_by_one), batch]
+                one_by_one = []
+                i += taken
+                continue
+            rate = None if rates is None or not has_rate[i] else float(rates[i])  # type: ignore[index]
+            one_by_one += self.add_angle(Side(int(sides[i])), int(stamps[i]), float(angles[i]), rate)[1]
+            i += 1
+        parts.append(FilteredBatch.from_samples(one_by_one))
+        return FilteredBatch.concatenate(parts)
+
+    def _fast_run(
+        self,
+        sides: NDArray[np.integer],
+        stamps: NDArray[np.int64],
+        angles: NDArray[np.float64],
+        rates: NDArray[np.float64] | None,
+        has_rate: NDArray[np.bool_] | None,
+        start: int,
+    ) -> tuple[int, FilteredBatch]:
+        """Messages from ``start`` that pair two by two, filtered as arrays: (how many, their samples)."""
+        if self._lag_ns or self._live_offset:
+            return 0, FilteredBatch.empty()
+        use_rate = rates is not None and self.config.use_measured_rate
+        window = slice(start, stamps.size)
+        bad = ~np.isfinite(angles[window])
+        if use_rate:
+            bad |= has_rate[window] & ~np.isfinite(rates[window])  # type: ignore[index]
+        newest = np.iinfo(np.int64).min if self._newest_ns is None else self._newest_ns
+        before = np.maximum.accumulate(np.concatenate(([newest], stamps[window][:-1])))
+        bad |= stamps[window] < before - self.config.time_jump_threshold_ns  # a time jump: add_angle resets
+        end = start + (int(np.argmax(bad)) if bad.any() else stamps.size - start)
+        taken = self._pairer.add_run(sides[start:end], stamps[start:end], lambda k: (float(angles[start + k]), None))
+        if not taken:
+            return 0, FilteredBatch.empty()
+        run = slice(start, start + taken)
+        right = sides[run] == Side.RIGHT
+        self.counters.received[Side.RIGHT] += int(right.sum())
+        self.counters.received[Side.LEFT] += taken - int(right.sum())
+        self._newest_ns = max(newest, int(stamps[run].max()))
+        index = np.arange(start, start + taken)
+        pair_ns = np.maximum(stamps[run][0::2], stamps[run][1::2])
+        blocks, warming = [], np.zeros(pair_ns.size, dtype=bool)
+        for side in (Side.RIGHT, Side.LEFT):
+            members = index[sides[run] == side]
+            member_rates = None
+            if use_rate and has_rate[members].any():  # type: ignore[index]
+                member_rates = [float(r) if h else None for r, h in zip(rates[members], has_rate[members], strict=True)]  # type: ignore[index]
+            statuses, states, lasts = self._filters[side].update_batch(
+                stamps[members].tolist(), angles[members].tolist(), member_rates
+            )
+            restarts = np.fromiter((s is UpdateStatus.REINITIALISED for s in statuses), bool, len(statuses))
+            latest = np.maximum.accumulate(np.where(restarts, np.arange(restarts.size), -1))
+            previous = self._filter_start_ns[side]
+            filter_start = np.where(latest >= 0, stamps[members][latest], 0 if previous is None else previous)
+            warming |= ((latest < 0) & (previous is None)) | (pair_ns - filter_start < self.config.warmup_ns)
+            if restarts.any():
+                self._filter_start_ns[side] = int(stamps[members][latest[-1]])
+                self.counters.filter_restarts += int(restarts.sum())
+            blocks.append(propagate(states, pair_ns - lasts))
+        self._newest_pair_ns = int(pair_ns[-1])
+        fixed = [np.broadcast_to(row, (pair_ns.size, 2)) for row in self._fixed_offset]
+        theta, rate, accel = (np.stack((blocks[0][:, k], blocks[1][:, k]), axis=1) for k in range(3))
+        return taken, FilteredBatch(pair_ns, theta, rate, accel, *fixed, warming)
+
+    def solve_batch(self, batch: FilteredBatch) -> kinematics.KinematicsSolution:
+        """:meth:`solve` for a :class:`FilteredBatch`: the batch solution (N, 2) arrays, no object per sample.
+
+        The same numbers as :meth:`solve` on the batch's samples (for more than one sample), the same
+        sliding reference and counters.
+        """
+        theta_ref, l_ref = self._reference if self._reference is not None else (batch.theta, batch.theta)
+        solution = kinematics.solve(
+            batch.theta,
+            batch.theta_rate,
+            batch.theta_accel,
+            self.config.geometry,
+            theta_ref,
+            l_ref,
+            self.config.singularity_threshold,
+            left_arm_offset_m=batch.offset,
+            left_arm_offset_rate=batch.offset_rate,
+            left_arm_offset_accel=batch.offset_accel,
+        )
+        if self._reference is None:
+            solution = self._take_reference(batch.theta, solution)
+        self.counters.count_batch(solution.flags)
+        return solution
+
     # -- outputs ---------------------------------------------------------------------------
     def solve(self, samples: Sequence[FilteredSample]) -> list[ObjectEstimate]:
         """Eqs. 7, 11-19 for a batch of filtered samples (one numpy pass), with the sliding reference.
@@ -247,7 +313,7 @@ class EstimatorPipeline:
             return []
         if len(samples) == 1:
             return self._solve_one(samples[0])
-        stacked = _stack(samples)
+        stacked = stack_samples(samples)
         theta_ref, l_ref = self._reference if self._reference is not None else (stacked["theta"], stacked["theta"])
         solution = kinematics.solve(
             stacked["theta"],
@@ -263,9 +329,9 @@ class EstimatorPipeline:
         )
         if self._reference is None:
             solution = self._take_reference(stacked["theta"], solution)
-        rows = _rows(solution)
-        self._count_batch(solution.flags)
-        return [_frozen(ObjectEstimate, sample=s, solution=row) for s, row in zip(samples, rows, strict=True)]
+        rows = solution_rows(solution)
+        self.counters.count_batch(solution.flags)
+        return [frozen(ObjectEstimate, sample=s, solution=row) for s, row in zip(samples, rows, strict=True)]
 
     def _solve_one(self, sample: FilteredSample) -> list[ObjectEstimate]:
         """The node's case: one sample, plain-float kinematics (same numbers as the batch path)."""
@@ -285,8 +351,8 @@ class EstimatorPipeline:
         if self._reference is None:
             solution = self._take_reference(sample.theta[None], _batch_of_one(solution))
             solution = solution.row(0)
-        self._count_one(int(solution.flags))
-        return [_frozen(ObjectEstimate, sample=sample, solution=solution)]
+        self.counters.count_one(int(solution.flags))
+        return [frozen(ObjectEstimate, sample=sample, solution=solution)]
 
     # -- internals -------------------------------------------------------------------------
     def _reject(self, event: InputEvent) -> InputEvent:
@@ -355,7 +421,7 @@ class EstimatorPipeline:
         start_r, start_l = self._filter_start_ns
         warmup = self.config.warmup_ns
         warming = start_r is None or stamp_ns - start_r < warmup or start_l is None or stamp_ns - start_l < warmup
-        return _frozen(
+        return frozen(
             FilteredSample,
             stamp_ns=stamp_ns,
             theta=block[0],
@@ -394,47 +460,6 @@ class EstimatorPipeline:
         d = kinematics.sliding_displacement(theta, solution.l, *self._reference, self.config.geometry.arm_radius_m)
         return _replace(solution, d=d)
 
-    def _count_one(self, flags: int) -> None:
-        """Count one estimate and its validity flags."""
-        self.counters.estimates += 1
-        if flags:
-            for bit, name in _FLAGS:
-                if flags & bit:
-                    self.counters.flagged[name] += 1
-
-    def _count_batch(self, flags: NDArray[np.int64]) -> None:
-        """Count a batch's estimates and flags: the counts of :meth:`_count_one` per estimate, and
-        new flag names entered in the order that would give (first estimate, then bit order)."""
-        self.counters.estimates += len(flags)
-        if not flags.any():
-            return
-        found = []
-        for order, (bit, name) in enumerate(_FLAGS):
-            hits = (flags & bit) != 0
-            count = int(np.count_nonzero(hits))
-            if count:
-                found.append((int(np.argmax(hits)), order, name, count))
-        for _first, _order, name, count in sorted(found):
-            self.counters.flagged[name] += count
-
-
-_ARRAY_FIELDS = ("theta", "theta_rate", "theta_accel", "offset", "offset_rate", "offset_accel")
-_OFFSET_FIELDS = ("offset", "offset_rate", "offset_accel")
-#: (bit, counter name) of every validity flag, in the enum's order.
-_FLAGS = tuple((int(flag), str(flag.name).lower()) for flag in kinematics.Validity if flag)
-_new = object.__new__
-
-
-def _frozen(cls: type[_T], fields: Iterable[tuple[str, object]] = (), /, **named: object) -> _T:
-    """``cls(**fields, **named)`` for a frozen dataclass without ``__post_init__``; every field given.
-
-    Fills the instance's ``__dict__`` at once instead of one ``object.__setattr__`` per field (the
-    generated ``__init__`` of a frozen dataclass): the same object, 4-5x faster to make.
-    """
-    obj = _new(cls)
-    obj.__dict__.update(fields, **named)
-    return obj
-
 
 def _fixed_offset(config: EstimatorConfig) -> NDArray[np.float64]:
     """The (offset, rate, accel) block, shape (3, 2), of samples without a live offset: read-only, shared.
@@ -448,26 +473,6 @@ def _fixed_offset(config: EstimatorConfig) -> NDArray[np.float64]:
         block[0] = config.geometry.left_arm_offset_m
     block.flags.writeable = False
     return block
-
-
-def _stack(samples: Sequence[FilteredSample]) -> dict[str, NDArray[np.float64]]:
-    """The samples' arrays stacked, shape (N, 2) each; offsets shared by every sample stay (2,) (broadcast)."""
-    stacked = {name: np.array([getattr(s, name) for s in samples]) for name in _ARRAY_FIELDS[:3]}
-    first = samples[0]
-    shared = all(s.offset is first.offset for s in samples) and all(
-        s.offset_rate is first.offset_rate and s.offset_accel is first.offset_accel for s in samples
-    )
-    for name in _OFFSET_FIELDS:
-        stacked[name] = getattr(first, name) if shared else np.array([getattr(s, name) for s in samples])
-    return stacked
-
-
-def _rows(solution: kinematics.KinematicsSolution) -> list[kinematics.KinematicsSolution]:
-    """Every sample of a batch solution as its own solution (rows of the batch's arrays: views, scalars)."""
-    names = tuple(vars(solution))
-    columns = [list(v) for v in vars(solution).values()]
-    solution_type = kinematics.KinematicsSolution
-    return [_frozen(solution_type, zip(names, row, strict=True)) for row in zip(*columns, strict=True)]
 
 
 def _batch_of_one(solution: kinematics.KinematicsSolution) -> kinematics.KinematicsSolution:

@@ -66,8 +66,16 @@ def process_noise_density(noise_rad: float, dt_s: float, bandwidth_hz: float, or
 
 
 def taylor_coefficients(dt_s: float, order: int) -> tuple[float, ...]:
-    """``(dt, dt^2/2, ..., dt^(n-1)/(n-1)!)``: the off-diagonals of F = exp(A dt)."""
-    return tuple(dt_s**k / math.factorial(k) for k in range(1, order))
+    """``(dt, dt^2/2, ..., dt^(n-1)/(n-1)!)``: the off-diagonals of F = exp(A dt).
+
+    Powers by repeated multiplication, times 1/k! (as :func:`discretise` makes them): the same
+    float operations elementwise on arrays give the same bits (a ``pow`` call need not).
+    """
+    power, out = 1.0, []
+    for k in range(1, order):
+        power *= dt_s
+        out.append(power * _INV_FACTORIAL[k])
+    return tuple(out)
 
 
 def _pairs(order: int) -> tuple[tuple[int, int], ...]:

@@ -16,6 +16,7 @@ import enum
 import math
 import operator
 from collections import deque
+from collections.abc import Sequence
 
 import numpy as np
 from numpy.typing import NDArray
@@ -40,6 +41,7 @@ from kinematic_estimator.core.differentiation.model import (
     taylor_coefficients,
 )
 from kinematic_estimator.core.differentiation.noise import estimate_noise_std
+from kinematic_estimator.core.differentiation.steady import STEADY_RUN, SteadyGains
 
 __all__ = [
     "OUTLIER_FLOOR_RAD",
@@ -177,6 +179,79 @@ class AngleFilter:
             if self._config.estimate_noise:
                 self._observe_noise(angle)
         return status
+
+    def update_batch(
+        self,
+        stamps_ns: Sequence[int],
+        angles_rad: Sequence[float],
+        rates_rad_s: Sequence[float | None] | None = None,
+    ) -> tuple[list[UpdateStatus], NDArray[np.float64], NDArray[np.int64]]:
+        """:meth:`update` for many samples: the same statuses, states and counters, bit for bit.
+
+        Once the covariance has reached its exact floating-point fixed point (regular sampling, no
+        lag window, no online noise estimate), samples at the same interval run through the
+        steady loop of :mod:`.steady`, which does the kernels' float operations without the
+        covariance; every other sample goes through :meth:`update`.
+
+        Returns:
+            Per sample: its status, the full state after it (N, n) (NaN before any accepted
+            sample), and the stamp of the last accepted sample after it (N,) (-1: none yet).
+        """
+        count = len(stamps_ns)
+        statuses: list[UpdateStatus] = []
+        states: list[float] = []
+        lasts: list[int] = []
+        run = STEADY_RUN[self._n]
+        nothing = (math.nan,) * self._n
+        i = 0
+        while i < count:
+            p_before, last_before = self._p, self._last
+            rate = None if rates_rad_s is None else rates_rad_s[i]
+            status = self.update(stamps_ns[i], angles_rad[i], rate)
+            statuses.append(status)
+            states.extend(self._x or nothing)
+            lasts.append(-1 if self._last is None else self._last)
+            i += 1
+            if status is not UpdateStatus.ACCEPTED or self._p != p_before:
+                continue
+            gains = self._steady_gains(stamps_ns[i - 1] - last_before, rate is not None)  # type: ignore[operator]
+            if gains is None:
+                continue
+            stop, x = run(gains, self._x, self._last, stamps_ns, angles_rad, rates_rad_s, i, states)  # type: ignore[arg-type]
+            if stop > i:
+                taken = stop - i
+                self._x, self._last = x, stamps_ns[stop - 1]
+                self._counts["accepted"] += taken
+                self._dts.extend([gains.dt_ns] * min(taken, _DT_WINDOW))
+                statuses.extend([UpdateStatus.ACCEPTED] * taken)
+                lasts.extend(stamps_ns[i:stop])
+                i = stop
+        return statuses, np.array(states).reshape(count, self._n), np.array(lasts, dtype=np.int64)
+
+    def _steady_gains(self, dt_ns: int, with_rate: bool) -> SteadyGains | None:
+        """The fixed point's gains, if the last step (interval ``dt_ns``) left the covariance unchanged
+        and the next steps at that interval would change nothing else (q, r, the lag window)."""
+        dts = self._dts
+        if self._lag_ns or self._config.estimate_noise or self._dt_nominal_ns != dt_ns:
+            return None
+        if len(dts) < _DT_WINDOW or dts.count(dt_ns) != _DT_WINDOW:
+            return None
+        taylor, q = self._model(dt_ns)
+        p_pred = self._predict_cov(self._p, taylor, q)
+        row = FULL[self._n]
+        variance = p_pred[0] + self._r
+        gate_sigma = self._config.outlier_gate_sigma
+        gate = (
+            max(gate_sigma * gate_sigma * variance, OUTLIER_FLOOR_RAD * OUTLIER_FLOOR_RAD)
+            if gate_sigma > 0
+            else math.inf
+        )
+        rate_column, rate_variance = None, 0.0
+        if with_rate:
+            p_mid = self._angle_update(self._x, p_pred, 0.0, self._r)[1]
+            rate_column = tuple(p_mid[k] for k in row[1])
+            rate_variance = p_mid[row[1][1]] + self._r_rate
+        return SteadyGains(dt_ns, taylor, tuple(p_pred[k] for k in row[0]), variance, gate, rate_column, rate_variance)
 
     def _classify(self, stamp: int, angle: float, rate: float | None) -> UpdateStatus:
         if not math.isfinite(angle) or (rate is not None and not math.isfinite(rate)):
