@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import itertools
 import math
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -35,10 +37,12 @@ from kinematic_estimator.core.differentiation.noise import DIFFERENCE_ORDER, est
 
 __all__ = [
     "CHUNK_SAMPLES",
+    "QSource",
+    "smooth_blocks",
     "smooth_rts",
 ]
 
-CHUNK_SAMPLES = 1 << 16  # samples per chunk of the offline mean passes
+CHUNK_SAMPLES = 1 << 14  # intervals per block of the offline smoother (its memory: ~1 KiB per interval)
 
 _CONVERGED_TOL = 1e-12  # relative change at which the offline Riccati recursion counts as steady
 
@@ -78,6 +82,57 @@ def _linear_recursion(m: NDArray[np.float64], u: NDArray[np.float64], x0: NDArra
     return out
 
 
+def _constant_recursion(m: NDArray[np.float64], u: NDArray[np.float64], x0: NDArray[np.float64]) -> NDArray[np.float64]:
+    """:func:`_linear_recursion` for one matrix m (n, n) at every step (steady sampling and gain).
+
+    Blocks of b ~ sqrt(L) steps: one pass through all blocks at once from zero state (a matrix
+    product per step), a short sequential pass for the block start states, then each block's
+    states as its local ones plus ``m^(j+1)`` times its start (one product with the powers of m).
+    """
+    size, n = u.shape
+    b = max(1, math.isqrt(size))
+    blocks = size // b
+    whole = blocks * b
+    ub = u[:whole].reshape(blocks, b, n)
+    local = np.empty((blocks, b, n))
+    acc = np.zeros((blocks, n))
+    mt = m.T
+    for j in range(b):
+        acc = acc @ mt + ub[:, j]
+        local[:, j] = acc
+    powers = np.empty((b, n, n))
+    power = m
+    for j in range(b):
+        powers[j] = power
+        power = m @ power
+    starts = np.empty((blocks, n))
+    state = np.asarray(x0, dtype=np.float64)
+    step = powers[-1]
+    for c in range(blocks):
+        starts[c] = state
+        state = step @ state + local[c, -1]
+    out = np.empty((size, n))
+    out[:whole] = (local + np.einsum("jnk,ck->cjn", powers, starts)).reshape(whole, n)
+    for j in range(whole, size):
+        state = m @ state + u[j]
+        out[j] = state
+    return out
+
+
+_CONSTANT_MIN = 256  # steps from which a constant tail is worth its own recursion
+
+
+def _constant_from(*tables: NDArray[np.float64]) -> int:
+    """The first row from which every table's rows all equal its last row (len: none)."""
+    size = tables[0].shape[0]
+    start = 0
+    for table in tables:
+        rows = table.reshape(size, -1)
+        differs = np.any(rows != rows[-1], axis=1)
+        start = max(start, int(np.flatnonzero(differs)[-1]) + 1 if differs.any() else 0)
+    return start if size - start >= _CONSTANT_MIN else size
+
+
 def _taylor_table(dt_s: NDArray[np.float64], order: int) -> NDArray[np.float64]:
     """``dt^k / k!`` for k = 0..n-1, shape (L, n)."""
     k = np.arange(order)
@@ -112,10 +167,11 @@ def _packed_matvec(p: NDArray[np.float64], v: NDArray[np.float64]) -> NDArray[np
     return out
 
 
-def _run_ends(dt_ns: NDArray[np.int64]) -> NDArray[np.int64]:
-    """For each interval, the end (exclusive index) of its run of equal intervals."""
-    bounds = np.append(np.flatnonzero(dt_ns[1:] != dt_ns[:-1]) + 1, dt_ns.size)
-    return bounds[np.searchsorted(bounds, np.arange(dt_ns.size), side="right")]
+def _run_ends(keys: NDArray[np.float64]) -> NDArray[np.int64]:
+    """For each interval, the end (exclusive index) of its run of intervals with equal (dt, q) rows."""
+    change = np.any(keys[1:] != keys[:-1], axis=1)
+    bounds = np.append(np.flatnonzero(change) + 1, keys.shape[0])
+    return bounds[np.searchsorted(bounds, np.arange(keys.shape[0]), side="right")]
 
 
 def _converged(new: tuple[float, ...], old: tuple[float, ...], order: int) -> bool:
@@ -132,42 +188,74 @@ def _update_cov(p: tuple[float, ...], r: tuple[float, float | None], order: int)
     return p if r[1] is None else RATE_UPDATE[order](zero, p, 0.0, r[1])[1]
 
 
+@dataclass(frozen=True)
+class _Riccati:
+    """Where the covariance recursion stands between blocks (so that blocks resume it exactly).
+
+    ``p``: the last updated covariance; ``prev``: the last predicted one; ``compare``: whether the
+    next step may be compared with ``prev`` (not right after a start or a steady run); ``key``: the
+    last interval's (dt, q) row; ``fill``: the fixed point being repeated, while its run lasts.
+    """
+
+    p: tuple[float, ...]
+    prev: tuple[float, ...]
+    compare: bool
+    key: tuple[float, ...] | None
+    fill: tuple[float, ...] | None
+
+
 def _riccati(
-    p0: tuple[float, ...],
-    dt_ns: NDArray[np.int64],
+    state: _Riccati,
+    keys: NDArray[np.float64],
     taylor: NDArray[np.float64],
     q: NDArray[np.float64],
     r: tuple[float, float | None],
-) -> NDArray[np.float64]:
-    """Predicted packed covariances (L, n(n+1)/2) of the L samples after the initial one.
+) -> tuple[NDArray[np.float64], _Riccati]:
+    """Predicted packed covariances (L, n(n+1)/2) of a block of L intervals, and the state after it.
 
-    Plain-float recursion (the kernels of :class:`AngleFilter`), reading the tables a chunk at a
-    time. Within a run of equal intervals it stops once converged and repeats the fixed point:
-    regular sampling costs a few thousand steps, not L.
+    Plain-float recursion (the kernels of :class:`AngleFilter`). Within a run of intervals with the
+    same dt and q it stops once converged and repeats the fixed point to the end of the run, also
+    across blocks: regular sampling costs a few thousand steps, not L, and any split of a record
+    into blocks gives the same numbers as the whole.
     """
     order = taylor.shape[1]
     predict = PREDICT_COV[order]
-    dts, ends = dt_ns.tolist(), _run_ends(dt_ns)
-    out = np.empty((len(dts), len(p0)))
+    size = keys.shape[0]
+    out = np.empty((size, len(state.p)))
+    ends = _run_ends(keys)
     rows: list[tuple[float, ...]] = []
     start = i = 0
-    p = prev = p0
-    while i < len(dts):
-        chunk = slice(i, i + 4096)
-        for c, qc in zip(taylor[chunk, 1:].tolist(), q[chunk].tolist(), strict=True):
-            p_pred = predict(p, c, qc)
-            steady = i > start and dts[i] == dts[i - 1] and _converged(p_pred, prev, order)
-            p, prev = _update_cov(p_pred, r, order), p_pred
-            if steady:  # repeat the fixed point to the end of the run, then read the next chunk
-                end = int(ends[i])
-                out[start:i] = np.array(rows).reshape(-1, len(p0))
-                out[i:end] = p_pred
-                rows, start, i = [], end, end
-                break
-            rows.append(p_pred)
-            i += 1
-    out[start:] = np.array(rows).reshape(-1, len(p0))
-    return out
+    p, prev, compare, fill = state.p, state.prev, state.compare, state.fill
+    if fill is not None and tuple(keys[0].tolist()) == state.key:  # a steady run goes on into this block
+        start = i = int(ends[0])
+        out[:i] = fill
+        if i < size:
+            fill, compare = None, False
+    else:
+        fill = None
+    previous_key = list(state.key) if state.key is not None else None
+    lists: tuple[list, list, list] = ([], [], [])
+    base = size  # rows [base, base + len(lists[0])) are in the lists (converted a slice at a time)
+    while i < size:
+        if not base <= i < base + len(lists[0]):
+            base = i
+            part = slice(i, i + 1024)
+            lists = (keys[part].tolist(), taylor[part, 1:].tolist(), q[part].tolist())
+        key, coefficients, q_row = lists[0][i - base], lists[1][i - base], lists[2][i - base]
+        p_pred = predict(p, coefficients, q_row)
+        steady = compare and key == previous_key and _converged(p_pred, prev, order)
+        p, prev, compare, previous_key = _update_cov(p_pred, r, order), p_pred, True, key
+        if steady:  # repeat the fixed point to the end of the run
+            end = int(ends[i])
+            out[start:i] = np.array(rows).reshape(-1, len(p))
+            out[i:end] = p_pred
+            rows, start, i, compare = [], end, end, False
+            fill = p_pred if end == size else None
+            continue
+        rows.append(p_pred)
+        i += 1
+    out[start:] = np.array(rows).reshape(-1, len(p))
+    return out, _Riccati(p, prev, compare, tuple(keys[-1].tolist()) if size else state.key, fill)
 
 
 def _gains(
@@ -203,11 +291,22 @@ def _forward_means(
         predicted means x_pred (L, n), adjoint inputs ``w = H^T S^-1 nu`` (L, n), last x_filt (n,).
     """
     m = ys.shape[1]
-    closed = _transition_table(taylor, x0.size)
-    hf = closed[:, :m, :].copy()
-    for h in range(m):  # (I - K H) F = F - K (H F)
-        closed -= gain[:, :, h, None] * hf[:, None, h, :]
-    x_filt = _linear_recursion(closed, np.einsum("lim,lm->li", gain, ys), x0)
+
+    def closed_loop(rows: slice) -> NDArray[np.float64]:
+        closed = _transition_table(taylor[rows], x0.size)
+        hf = closed[:, :m, :].copy()
+        for h in range(m):  # (I - K H) F = F - K (H F)
+            closed -= gain[rows, :, h, None] * hf[:, None, h, :]
+        return closed
+
+    u = np.einsum("lim,lm->li", gain, ys)
+    steady = _constant_from(taylor, gain)
+    x_filt = np.empty_like(u)
+    if steady:
+        x_filt[:steady] = _linear_recursion(closed_loop(slice(0, steady)), u[:steady], x0)
+    if steady < u.shape[0]:
+        start = x_filt[steady - 1] if steady else x0
+        x_filt[steady:] = _constant_recursion(closed_loop(slice(-1, None))[0], u[steady:], start)
     x_pred = _apply_transition(taylor, np.concatenate((x0[None], x_filt[:-1])))
     weights = np.zeros_like(x_pred)
     weights[:, :m] = np.einsum("lmk,lk->lm", s_inv, ys - x_pred[:, :m])
@@ -224,54 +323,162 @@ def _backward_adjoints(
 
     taylor_next: Taylor table of F_{k+1} (L, n); lam_after: lambda after the last sample (n,).
     """
-    back = _transition_table(taylor_next, weights.shape[1])  # F_{k+1} - (F_{k+1} K_k) H
-    for h in range(gain.shape[2]):
-        back[:, :, h] -= _apply_transition(taylor_next, gain[:, :, h])
-    return _linear_recursion(back.transpose(0, 2, 1)[::-1], weights[::-1], lam_after)[::-1]
+
+    def transposed(rows: slice) -> NDArray[np.float64]:
+        back = _transition_table(taylor_next[rows], weights.shape[1])  # F_{k+1} - (F_{k+1} K_k) H
+        for h in range(gain.shape[2]):
+            back[:, :, h] -= _apply_transition(taylor_next[rows], gain[rows, :, h])
+        return back.transpose(0, 2, 1)
+
+    steady = _constant_from(taylor_next, gain)
+    lam = np.empty_like(weights)
+    after = lam_after
+    if steady < weights.shape[0]:  # the constant tail first (the recursion runs backwards)
+        lam[steady:] = _constant_recursion(transposed(slice(-1, None))[0], weights[steady:][::-1], after)[::-1]
+        after = lam[steady]
+    if steady:
+        lam[:steady] = _linear_recursion(transposed(slice(0, steady))[::-1], weights[:steady][::-1], after)[::-1]
+    return lam
 
 
-def _chunks(size: int) -> list[slice]:
-    """Consecutive slices of at most CHUNK_SAMPLES elements covering range(size)."""
-    return [slice(a, min(a + CHUNK_SAMPLES, size)) for a in range(0, size, CHUNK_SAMPLES)]
+class _Segment:
+    """One gap-free segment of M samples, smoothed in blocks of intervals by checkpointing.
 
-
-def _smooth_segment(
-    t_ns: NDArray[np.int64],
-    y: NDArray[np.float64],
-    rates: NDArray[np.float64] | None,
-    order: int,
-    r: tuple[float, float],
-    q: float,
-) -> NDArray[np.float64]:
-    """Smoothed full states (M, n) of one gap-free segment of M samples.
-
-    The mean passes run over chunks of CHUNK_SAMPLES samples (bounded temporaries), carrying the
-    filtered state forwards and the adjoint backwards from chunk to chunk.
+    The forward pass keeps, per block, only where it starts: the covariance recursion's state and
+    the filtered mean (a checkpoint). The backward pass, block by block from the end, recomputes
+    each block's forward quantities from its checkpoint -- the same arithmetic as in the forward
+    pass, so the same numbers -- and runs the adjoint recursion through it. Memory: one block's
+    tables, whatever M.
     """
-    x0_t, p0_t = initial_state(order, float(y[0]), None if rates is None else float(rates[0]), *r)
-    out = np.empty((y.size, order))
-    out[0] = x0_t
-    if y.size == 1:
-        return out
-    dt_ns = np.diff(t_ns)
-    taylor = _taylor_table(dt_ns * 1e-9, order)
-    q_table = q * np.array(Q_COEF[order]) * (dt_ns * 1e-9)[:, None] ** np.array(Q_POWER[order])
-    r_used = (r[0], None if rates is None else r[1])
-    p_pred = _riccati(p0_t, dt_ns, taylor, q_table, r_used)
-    gain, s_inv = _gains(p_pred, r_used)
-    ys = y[1:, None] if rates is None else np.stack((y[1:], rates[1:]), axis=1)
-    x_pred, weights, x = np.empty_like(taylor), np.empty_like(taylor), np.array(x0_t)
-    for c in _chunks(dt_ns.size):
-        x_pred[c], weights[c], x = _forward_means(taylor[c], gain[c], s_inv[c], ys[c], x)
-    taylor_next = np.concatenate((taylor[1:], taylor[-1:]))  # the last row meets lambda = 0
-    lam = np.zeros(order)
-    for c in reversed(_chunks(dt_ns.size)):
-        lam_c = _backward_adjoints(taylor_next[c], gain[c], weights[c], lam)
-        out[c.start + 1 : c.stop + 1] = x_pred[c] + _packed_matvec(p_pred[c], lam_c)
-        lam = lam_c[0]
-    lam0 = transition_matrix(float(dt_ns[0]) * 1e-9, order).T @ lam  # the initial sample: no update
-    out[0] += unpack(np.array(p0_t), order) @ lam0
-    return out
+
+    def __init__(
+        self,
+        t_ns: NDArray[np.int64],
+        y: NDArray[np.float64],
+        rates: NDArray[np.float64] | None,
+        order: int,
+        r: tuple[float, float],
+        q: QSource,
+        first: int,
+        block: int,
+    ) -> None:
+        self.t_ns, self.y, self.rates, self.order, self.first, self.block = t_ns, y, rates, order, first, block
+        self.q = q
+        self.r_used = (r[0], None if rates is None else r[1])
+        self.x0, self.p0 = initial_state(order, float(y[0]), None if rates is None else float(rates[0]), *r)
+        self.intervals = y.size - 1
+
+    def _tables(self, c: slice) -> tuple[NDArray, NDArray, NDArray, NDArray]:
+        """dt (s), Taylor table, Q table and (dt, q) keys of the intervals in ``c``."""
+        dt_ns = self.t_ns[c.start + 1 : c.stop + 1] - self.t_ns[c.start : c.stop]
+        dt_s = dt_ns * 1e-9
+        q = np.asarray(self.q(self.first + c.start, self.first + c.stop), dtype=np.float64)
+        if q.shape != dt_ns.shape or not np.all(np.isfinite(q) & (q >= 0.0)):
+            raise ValueError(f"process noise for intervals {self.first + c.start}..: must be {dt_ns.size} values >= 0")
+        q_table = q[:, None] * np.array(Q_COEF[self.order]) * dt_s[:, None] ** np.array(Q_POWER[self.order])
+        return _taylor_table(dt_s, self.order), q_table, np.stack((dt_ns.astype(np.float64), q), axis=1), dt_s
+
+    def _forward(self, c: slice, riccati: _Riccati, x: NDArray[np.float64]):
+        taylor, q_table, keys, _ = self._tables(c)
+        p_pred, riccati = _riccati(riccati, keys, taylor, q_table, self.r_used)
+        gain, s_inv = _gains(p_pred, self.r_used)
+        cy = slice(c.start + 1, c.stop + 1)
+        ys = self.y[cy, None] if self.rates is None else np.stack((self.y[cy], self.rates[cy]), axis=1)
+        x_pred, weights, x = _forward_means(taylor, gain, s_inv, ys, x)
+        return (taylor, gain, p_pred, x_pred, weights), riccati, x.copy()  # a copy: not a view of the block
+
+    def blocks(self) -> list[slice]:
+        return [slice(a, min(a + self.block, self.intervals)) for a in range(0, self.intervals, self.block)]
+
+    def smoothed(self) -> Iterator[tuple[int, NDArray[np.float64]]]:
+        """(first sample, smoothed full states) of consecutive pieces of the segment, last piece first."""
+        if self.intervals == 0:
+            yield 0, np.array([self.x0])
+            return
+        riccati = _Riccati(self.p0, self.p0, False, None, None)
+        x = np.array(self.x0)
+        checkpoints = []
+        for c in self.blocks():
+            checkpoints.append((riccati, x))
+            _, riccati, x = self._forward(c, riccati, x)
+        lam = np.zeros(self.order)
+        taylor_after = None  # Taylor row of the first interval after the block (lambda = 0 after the end)
+        for c, (riccati, x) in zip(reversed(self.blocks()), reversed(checkpoints), strict=True):
+            (taylor, gain, p_pred, x_pred, weights), _, _ = self._forward(c, riccati, x)
+            following = taylor[-1:] if taylor_after is None else taylor_after
+            lam_c = _backward_adjoints(np.concatenate((taylor[1:], following)), gain, weights, lam)
+            states = x_pred + _packed_matvec(p_pred, lam_c)
+            lam, taylor_after = lam_c[0], taylor[:1]
+            if c.start == 0:
+                dt0 = float(self.t_ns[1] - self.t_ns[0]) * 1e-9
+                lam0 = transition_matrix(dt0, self.order).T @ lam  # the initial sample: no update
+                first = np.array(self.x0) + unpack(np.array(self.p0), self.order) @ lam0
+                yield 0, np.concatenate((first[None], states))
+            else:
+                yield c.start + 1, states
+
+
+QSource = Callable[[int, int], ArrayLike]
+"""Process-noise density q for the intervals ``start..stop-1`` of a record (interval k: between
+samples k and k + 1), as ``q(start, stop)`` -> (stop - start,) values; asked block by block, and
+again for the same block in the backward pass (it must give the same values)."""
+
+
+def _q_source(q: float | ArrayLike | QSource) -> QSource:
+    if callable(q):
+        return q
+    values = np.asarray(q, dtype=np.float64)
+    if values.ndim == 0:
+        return lambda start, stop: np.full(stop - start, float(values))
+    return lambda start, stop: values[start:stop]
+
+
+def smooth_blocks(
+    stamps_ns: ArrayLike,
+    angles_rad: ArrayLike,
+    config: FilterConfig,
+    rates_rad_s: ArrayLike | None = None,
+    process_noise: float | ArrayLike | QSource | None = None,
+    block: int | None = None,
+) -> Iterator[tuple[int, NDArray[np.float64]]]:
+    """:func:`smooth_rts` in bounded memory: ``(first sample index, [angle, rate, accel] (B, 3))``
+    for consecutive pieces of the record, **last piece first** (a backward pass yields them so).
+
+    Each gap-free segment is smoothed in blocks of ``block`` intervals (default
+    :data:`CHUNK_SAMPLES`) by checkpointing (the forward pass keeps the filter state at block
+    boundaries only; the backward pass recomputes each block from its checkpoint with the same
+    arithmetic), so memory is one block's tables plus the inputs. The result is :func:`smooth_rts`'s
+    (which is this, collected); another block size changes only the rounding of the vectorised mean
+    recursions (relative differences of order 1e-12).
+
+    Args:
+        process_noise: q (rad^2 s^(1-2n)) per interval: one value, an array of N - 1 (interval k
+            between samples k and k + 1; an interval across a gap is not used), or ``q(start,
+            stop)`` giving them block by block (see :data:`QSource`). None: ``config``'s, from its
+            bandwidth and the median interval.
+
+    Other arguments, and what is raised, as :func:`smooth_rts`.
+    """
+    t, y, rates = validated_series(stamps_ns, angles_rad, rates_rad_s)
+    order = config.order
+    gap_ns = round(config.gap_s * 1e9)
+    steps = np.diff(t)
+    noise = config.noise_rad
+    if config.estimate_noise and y.size >= DIFFERENCE_ORDER + 2:
+        noise = max(estimate_noise_std(y), 1e-6 * config.noise_rad)
+    if process_noise is None:
+        inside = steps[steps <= gap_ns]
+        dt_nominal = float(np.median(inside)) * 1e-9 if inside.size else 1.0
+        process_noise = process_noise_density(noise, dt_nominal, config.bandwidth_hz, order)
+    q = _q_source(process_noise)
+    r = (noise**2, config.rate_noise_rad_s**2)
+    bounds = np.concatenate(([0], np.flatnonzero(steps > gap_ns) + 1, [y.size])).tolist()
+    size = CHUNK_SAMPLES if block is None else block
+    for a, b in reversed(list(itertools.pairwise(bounds))):
+        seg_rates = None if rates is None else rates[a:b]
+        segment = _Segment(t[a:b], y[a:b], seg_rates, order, r, q, a, size)
+        for first, states in segment.smoothed():
+            yield a + first, states[:, :3]
 
 
 def smooth_rts(
@@ -279,6 +486,7 @@ def smooth_rts(
     angles_rad: ArrayLike,
     config: FilterConfig,
     rates_rad_s: ArrayLike | None = None,
+    process_noise: float | ArrayLike | QSource | None = None,
 ) -> NDArray[np.float64]:
     """Offline (non-causal) Rauch-Tung-Striebel smoother on the model of ``config``.
 
@@ -288,8 +496,10 @@ def smooth_rts(
     are smoothed independently. Angles are unwrapped first (each step into (-pi, pi]). The
     smoother is best with about 0.6x the causal filter's bandwidth (on the reference signal of the
     tuning notes, ``docs/filter_tuning.md``: 3 - 4 Hz, where the default 6 Hz suits the causal filter).
+    ``process_noise`` replaces that q by one chosen from the data, per interval if need be (see
+    :func:`smooth_blocks`, which computes this in bounded memory).
 
-    Vectorised (:func:`_linear_recursion`, in chunks of 65536 samples); only the covariance
+    Vectorised (:func:`_linear_recursion`, in blocks of :data:`CHUNK_SAMPLES` samples); only the covariance
     recursion runs per sample in plain floats, and on regular sampling only until it has
     converged. Measured: 1e6 samples in ~2.5 s regular, ~6 s with jittered stamps.
 
@@ -298,28 +508,17 @@ def smooth_rts(
         angles_rad: measured angles (N,), rad.
         config: model and tuning (``fixed_lag_s`` is ignored).
         rates_rad_s: optional measured rates (N,), rad/s, noise ``config.rate_noise_rad_s``.
+        process_noise: q per interval (see :func:`smooth_blocks`); None: from ``config``.
 
     Returns:
         ``[angle, rate, accel]`` per sample, shape (N, 3).
 
     Raises:
         ValueError: non-increasing stamps or non-finite values (naming the first bad index), or
-            mismatched shapes.
+            mismatched shapes; a process noise that is not finite and >= 0 per interval.
     """
-    t, y, rates = validated_series(stamps_ns, angles_rad, rates_rad_s)
-    order = config.order
-    gap_ns = round(config.gap_s * 1e9)
-    steps = np.diff(t)
-    inside = steps[steps <= gap_ns]
-    dt_nominal = float(np.median(inside)) * 1e-9 if inside.size else 1.0
-    noise = config.noise_rad
-    if config.estimate_noise and y.size >= DIFFERENCE_ORDER + 2:
-        noise = max(estimate_noise_std(y), 1e-6 * config.noise_rad)
-    q = process_noise_density(noise, dt_nominal, config.bandwidth_hz, order)
-    r = (noise**2, config.rate_noise_rad_s**2)
-    bounds = np.concatenate(([0], np.flatnonzero(steps > gap_ns) + 1, [y.size]))
-    out = np.empty((y.size, 3))
-    for a, b in itertools.pairwise(bounds.tolist()):
-        seg_rates = None if rates is None else rates[a:b]
-        out[a:b] = _smooth_segment(t[a:b], y[a:b], seg_rates, order, r, q)[:, :3]
+    pieces = list(smooth_blocks(stamps_ns, angles_rad, config, rates_rad_s, process_noise))
+    out = np.empty((sum(p.shape[0] for _, p in pieces), 3))
+    for first, states in pieces:
+        out[first : first + states.shape[0]] = states
     return out
