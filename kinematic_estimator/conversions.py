@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import NamedTuple
 
 import numpy as np
 from builtin_interfaces.msg import Duration
@@ -48,12 +49,14 @@ from msg_tools.stamps import ns_to_stamp, stamp_to_ns
 __all__ = [
     "EstimateMessages",
     "InvalidMessageError",
+    "MarkerPoints",
     "MarkerThrottle",
     "configuration_message",
     "contact_point_to_angle",
     "joint_state_to_angle",
     "joint_values",
     "marker_array",
+    "marker_points",
     "ns_to_stamp",
     "passive_joint_message",
     "stamp_to_ns",
@@ -216,22 +219,51 @@ def marker_array(
     """object/markers: arms (cylinders), links drawn to full length a_i, contacts, joint (Fig. 4d).
 
     Each link runs from the joint p3 back through its contact point s_i to its free end, a_i from
-    the joint along the link's direction.
+    the joint along the link's direction (:func:`marker_points`).
     """
     header = Header(stamp=ns_to_stamp(stamp_ns), frame_id=frame_id)
-    r = geometry.arm_radius_m
-    p3 = np.asarray(solution.p3, dtype=float)
-    s, c = np.sin(theta), np.cos(theta)
-    towards_joint = (np.array([-s[0], c[0]]), np.array([s[1], -c[1]]))  # unit vectors s_i -> p3
-    centres = (np.zeros(2), np.asarray(left_arm_offset_m, dtype=float))
-    contacts = [centres[i] + r * np.array([c[i], s[i]]) for i in range(2)]
-    markers = [_arm_marker(header, i, centres[i], r) for i in range(2)] + [
-        _line_marker(header, 2 + i, p3, p3 - geometry.link_lengths_m[i] * towards_joint[i], _LINK_COLOURS[i])
-        for i in range(2)
+    points = marker_points(theta, solution.p3, geometry, left_arm_offset_m)
+    p3 = points.joint
+    markers = [_arm_marker(header, i, points.centres[i], geometry.arm_radius_m) for i in range(2)] + [
+        _line_marker(header, 2 + i, p3, points.link_ends[i], _LINK_COLOURS[i]) for i in range(2)
     ]
+    contacts = list(points.contacts)
     markers.append(_points_marker(header, 4, "contacts", contacts, 0.03, ColorRGBA(r=1.0, g=0.8, b=0.0, a=1.0)))
     markers.append(_points_marker(header, 5, "joint", [p3], 0.04, ColorRGBA(r=1.0, g=0.2, b=0.2, a=1.0)))
     return MarkerArray(markers=markers)
+
+
+class MarkerPoints(NamedTuple):
+    """Where :func:`marker_array` draws, for one sample ((2,) each) or N ((N, 2) each): the arms'
+    centres, the links' free ends and the contact points (each a pair: right, left) and the joint p3."""
+
+    centres: tuple[np.ndarray, np.ndarray]
+    link_ends: tuple[np.ndarray, np.ndarray]
+    contacts: tuple[np.ndarray, np.ndarray]
+    joint: np.ndarray
+
+
+def marker_points(
+    theta: np.ndarray, p3: np.ndarray, geometry: ArmGeometry, left_arm_offset_m: Sequence[float] | np.ndarray
+) -> MarkerPoints:
+    """The points of the markers, for theta and p3 of shape (2,) or (N, 2) (the offset broadcasts).
+
+    The right arm's centre is the origin; a link's free end is a_i from p3 along the link, away
+    from the joint through the contact s_i = centre_i + r_a (cos theta_i, sin theta_i).
+    """
+    theta = np.asarray(theta, dtype=float)
+    p3 = np.asarray(p3, dtype=float)
+    r = geometry.arm_radius_m
+    s, c = np.sin(theta), np.cos(theta)
+    towards_joint = (_pair(-s[..., 0], c[..., 0]), _pair(s[..., 1], -c[..., 1]))  # unit vectors s_i -> p3
+    centres = (np.zeros(p3.shape), np.broadcast_to(np.asarray(left_arm_offset_m, dtype=float), p3.shape))
+    contacts = tuple(centres[i] + r * _pair(c[..., i], s[..., i]) for i in range(2))
+    ends = tuple(p3 - geometry.link_lengths_m[i] * towards_joint[i] for i in range(2))
+    return MarkerPoints(centres, ends, contacts, p3)  # type: ignore[arg-type]
+
+
+def _pair(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    return np.stack((x, y), axis=-1)
 
 
 _LINK_COLOURS = (ColorRGBA(r=0.1, g=0.4, b=1.0, a=1.0), ColorRGBA(r=0.1, g=0.8, b=0.3, a=1.0))

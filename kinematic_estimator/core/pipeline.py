@@ -119,6 +119,15 @@ class EstimatorPipeline:
         return self._live_offset
 
     @property
+    def fixed_offset(self) -> NDArray[np.float64]:
+        """The (offset, rate, accel) rows (3, 2) of samples without a live offset (read-only)."""
+        return self._fixed_offset
+
+    def reset_reference(self) -> None:
+        """Take the sliding reference (eq. 12) afresh from the next usable sample."""
+        self._reference = None
+
+    @property
     def sliding_reference(self) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
         """(theta_ref, l_ref) of eq. 12, or None before the first usable sample."""
         return self._reference

@@ -1,55 +1,50 @@
 """``msg_tools estimate``: the estimator run on a bag, without DDS.
 
 Online mode (the default) feeds :class:`~kinematic_estimator.core.pipeline.EstimatorPipeline`
-message by message in log-time order, exactly as ``estimator_node`` does, and writes the messages
+the bag's inputs in log-time order, exactly as ``estimator_node`` does, and writes the messages
 the node would publish (:class:`~kinematic_estimator.conversions.EstimateMessages`), stamped and
 logged at the input stamps. ``--offline`` replaces the causal filters by the non-causal
-Rauch-Tung-Striebel smoother over each contact's whole record. The bag is streamed; the kinematics
-are solved in batches of :data:`BATCH` samples.
+Rauch-Tung-Striebel smoother over each contact's whole record (and over the arm offset's, when
+the arms move): :mod:`kinematic_estimator.offline.smoothing`.
+
+At reading speed, a chunk at a time: the bag is read as :class:`~msg_tools.bag.MessageBatch` es,
+the inputs decoded with numpy (:class:`~kinematic_estimator.offline.input_decoder.InputDecoder`),
+fed to the pipeline's batch path (:meth:`EstimatorPipeline.add_angles`: the same numbers as
+message by message, bit for bit), solved in batches (:meth:`EstimatorPipeline.solve_batch`),
+packed into output messages with numpy (:class:`~kinematic_estimator.offline.batch_encoder.BatchEncoder`:
+the builders' bytes) and written as rows (:meth:`msg_tools.bag.BagWriter.write_rows`). Memory does
+not grow with the bag (``--offline``: see its module).
 
 Ground-truth topics in the input (``/ground_truth/...``, from ``msg_tools synth``) are copied to
 the output unchanged, so ``msg_tools evaluate`` can compare both in one bag.
-
-The outputs are the messages :class:`~kinematic_estimator.conversions.EstimateMessages` builds,
-serialised straight from the numbers by
-:class:`~kinematic_estimator.offline.output_encoder.OutputEncoder`.
 """
 
 from __future__ import annotations
 
-import math
 import sys
-from array import array
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import NamedTuple
 
 import numpy as np
 
-from kinematic_estimator import conversions
 from kinematic_estimator.core.config import EstimatorConfig
-from kinematic_estimator.core.differentiation import smooth_rts
-from kinematic_estimator.core.pairing import ApproximateTimePairer
-from kinematic_estimator.core.pipeline import EstimatorPipeline, FilteredSample, Side
-from kinematic_estimator.interface import (
-    GROUND_TRUTH_NAMESPACE,
-    LEFT_OFFSET_TOPIC,
-    LEFT_OFFSET_TYPE,
-    OUTPUT_TYPES,
-    TACTILE_TYPES,
-    absolute,
-)
-from kinematic_estimator.offline.output_encoder import OutputEncoder
-from kinematic_estimator.offline.synth import tactile_topics
-from msg_tools.bag import BagReader, BagWriter, RawMessage, decode_message
-from msg_tools.errors import BagError
-from msg_tools.typesupport import get_message_class
+from kinematic_estimator.core.kinematics import Validity
+from kinematic_estimator.core.pipeline import EstimatorPipeline, FilteredBatch
+from kinematic_estimator.interface import GROUND_TRUTH_NAMESPACE, OUTPUT_TYPES, TACTILE_TOPICS, absolute
+from kinematic_estimator.offline.batch_encoder import BatchEncoder
+from kinematic_estimator.offline.input_decoder import OFFSET, DecodedInputs, InputDecoder
+from msg_tools.bag import BagReader, BagWriter, MessageBatch
+from msg_tools.cdr_columns import gather_rows
 
-__all__ = ["BATCH", "EstimateSummary", "estimate_bag", "terminal_progress"]
+__all__ = ["EstimateSummary", "OutputWriter", "Progress", "estimate_bag", "tactile_total", "terminal_progress"]
 
-BATCH = 4096
 _GROUND_TRUTH_PREFIX = absolute(GROUND_TRUTH_NAMESPACE) + "/"
+_UNUSABLE = int(Validity.unusable())
+
+Progress = Callable[[str, int, int], None]
+"""``progress(phase, done, total)``: phase ``"read"`` (tactile messages read of the bag's),
+``"smooth"`` (smoother passes over the samples, ``--offline``) or ``"write"`` (estimates written)."""
 
 
 @dataclass
@@ -62,113 +57,76 @@ class EstimateSummary:
     rejected: dict[str, int] = field(default_factory=dict)
     pairing: dict[str, int] = field(default_factory=dict)
 
+    def reject(self, counts: dict[str, int]) -> None:
+        """Add rejections by reason."""
+        for reason, count in counts.items():
+            self.rejected[reason] = self.rejected.get(reason, 0) + count
 
-class _Input(NamedTuple):
-    side: Side | None  # None: the arm offset
-    stamp_ns: int
-    values: tuple[float, float | None]
+
+def tactile_total(reader: BagReader, input_mode: str) -> int:
+    """The number of tactile messages in the bag (what the read phase's progress counts)."""
+    names = {absolute(topic) for topic in TACTILE_TOPICS[input_mode]}
+    return sum(t.message_count for t in reader.info.topics if t.name in names)
 
 
-def _inputs(
-    reader: BagReader,
-    config: EstimatorConfig,
-    summary: EstimateSummary,
-    passthrough: Callable[[RawMessage], None],
-) -> Iterator[_Input]:
-    """Decode the tactile and offset messages of the bag into the pipeline's inputs.
+class OutputWriter:
+    """The output bag's side of a run: its topics, ground truth copied, estimates encoded and written."""
 
-    Ground-truth messages go to ``passthrough`` as they come, so the output keeps log-time order.
-    """
-    mode = config.input_mode
-    right, left = tactile_topics(mode)
-    sides = {right: Side.RIGHT, left: Side.LEFT}
-    tactile_class = get_message_class(TACTILE_TYPES[mode])
-    offset_topic, offset_class = absolute(LEFT_OFFSET_TOPIC), get_message_class(LEFT_OFFSET_TYPE)
-    truth = _GROUND_TRUTH_PREFIX
-    for raw in reader.messages():
-        if raw.topic in sides:
-            summary.inputs += 1
-            msg = decode_message(raw, tactile_class, reader.info.path)
-            try:
-                stamp_ns, angle, rate = conversions.tactile_to_angle(msg, config.geometry.arm_radius_m)
-            except conversions.InvalidMessageError as exc:
-                summary.rejected[exc.reason] = summary.rejected.get(exc.reason, 0) + 1
+    def __init__(self, writer: BagWriter, reader: BagReader, config: EstimatorConfig, summary: EstimateSummary) -> None:
+        self.writer, self.summary = writer, summary
+        self.encoder = BatchEncoder(config.base_frame_id, config.geometry, config.publish_markers)
+        for topic, type_name in OUTPUT_TYPES.items():
+            writer.add_topic(absolute(topic), type_name)
+        self.truth = [t.name for t in reader.info.topics if t.name.startswith(_GROUND_TRUTH_PREFIX)]
+        for topic in reader.info.topics:
+            if topic.name in self.truth:
+                writer.add_topic(topic.name, topic.type)
+
+    def copy_truth(self, batch: MessageBatch) -> None:
+        """Write the batch's ground-truth messages unchanged (rows of equal size, in order per topic)."""
+        for name in self.truth:
+            index = batch.topic_index(name)
+            at = np.flatnonzero(batch.topic == index)
+            if at.size == 0:
                 continue
-            yield _Input(sides[raw.topic], stamp_ns, (angle, rate))
-        elif raw.topic == offset_topic:
-            msg = decode_message(raw, offset_class, reader.info.path)
-            yield _Input(None, conversions.stamp_to_ns(msg.header.stamp), (msg.point.x, msg.point.y))
-        elif raw.topic.startswith(truth):
-            passthrough(raw)
+            sizes = batch.size[at]
+            for run in np.split(at, np.flatnonzero(np.diff(sizes)) + 1):
+                payload = gather_rows(batch.buffer, batch.offset[run], int(batch.size[run[0]]))
+                self.writer.write_rows([name], [payload], batch.log_time_ns[run], batch.publish_time_ns[run])
+
+    def emit(self, pipeline: EstimatorPipeline, samples: FilteredBatch) -> None:
+        """Solve, encode and write a batch of filtered samples."""
+        if not len(samples):
+            return
+        solution = pipeline.solve_batch(samples)
+        self.summary.estimates += len(samples)
+        self.summary.published += int(np.count_nonzero((solution.flags & _UNUSABLE) == 0))
+        for rows in self.encoder.encode(samples, solution):
+            self.writer.write_rows([absolute(t) for t in rows.topics], list(rows.payloads), rows.stamp_ns)
 
 
-def _online(pipeline: EstimatorPipeline, inputs: Iterable[_Input]) -> Iterator[FilteredSample]:
-    for item in inputs:
-        if item.side is None:
-            yield from pipeline.add_arm_offset(item.stamp_ns, *item.values)[1]
-            continue
-        _event, samples = pipeline.add_angle(item.side, item.stamp_ns, *item.values)
-        yield from samples
-    yield from pipeline.flush()
-
-
-def _offline(pipeline: EstimatorPipeline, inputs: Iterable[_Input]) -> Iterator[FilteredSample]:
-    """Pair everything, smooth each contact over its whole record (RTS), read at the pair times.
-
-    The pairs are kept as flat arrays (8 bytes a number), not as objects, until the smoother runs.
-    """
-    config = pipeline.config
-    pairer: ApproximateTimePairer[tuple[float, float | None]] = ApproximateTimePairer(
-        config.sync_queue_size, config.sync_slop_ns
-    )
-    pair_stamps, member_stamps, angles = array("q"), (array("q"), array("q")), (array("d"), array("d"))
-    for item in inputs:
-        if item.side is None:
-            raise BagError("--offline does not support a moving arm offset yet: run without --offline")
-        if not math.isfinite(item.values[0]):
-            continue
-        for pair in pairer.add(item.side, item.stamp_ns, item.values)[0]:
-            pair_stamps.append(pair.stamp_ns)
-            member_stamps[0].append(pair.right_stamp_ns)
-            member_stamps[1].append(pair.left_stamp_ns)
-            angles[0].append(pair.right[0])
-            angles[1].append(pair.left[0])
-    pipeline.counters.received = [pairer.counters.received_right, pairer.counters.received_left]
-    if not pair_stamps:
-        return
-    pair_ns = np.frombuffer(pair_stamps, dtype=np.int64)
-    blocks = np.empty((len(pair_ns), 3, 2))  # per pair: rows angle, rate, accel; columns right, left
-    for side in (0, 1):
-        stamps = np.frombuffer(member_stamps[side], dtype=np.int64)
-        smoothed = smooth_rts(stamps, np.frombuffer(angles[side], dtype=np.float64), config.filter)
-        dt = (pair_ns - stamps) * 1e-9  # this contact's measurement may precede the pair's time
-        blocks[:, 0, side] = smoothed[:, 0] + smoothed[:, 1] * dt + 0.5 * smoothed[:, 2] * dt**2
-        blocks[:, 1, side] = smoothed[:, 1] + smoothed[:, 2] * dt
-        blocks[:, 2, side] = smoothed[:, 2]
-    offset = np.asarray(config.geometry.left_arm_offset_m, dtype=float)
-    zeros = np.zeros(2)
-    for stamp_ns, block in zip(pair_ns.tolist(), blocks, strict=True):
-        yield FilteredSample(
-            stamp_ns=stamp_ns,
-            theta=block[0],
-            theta_rate=block[1],
-            theta_accel=block[2],
-            offset=offset,
-            offset_rate=zeros,
-            offset_accel=zeros,
-            warming_up=False,
-        )
-
-
-def _batches(samples: Iterable[FilteredSample], size: int) -> Iterator[list[FilteredSample]]:
-    batch: list[FilteredSample] = []
-    for sample in samples:
-        batch.append(sample)
-        if len(batch) >= size:
-            yield batch
-            batch = []
-    if batch:
-        yield batch
+def feed(pipeline: EstimatorPipeline, inputs: DecodedInputs) -> FilteredBatch:
+    """The pipeline's samples for a batch of inputs, in order: runs of tactile messages through
+    :meth:`EstimatorPipeline.add_angles`, each arm offset through :meth:`~EstimatorPipeline.add_arm_offset`."""
+    offsets = np.flatnonzero(inputs.kind == OFFSET)
+    parts, start = [], 0
+    for stop in [*offsets.tolist(), inputs.kind.size]:
+        if stop > start:
+            run = slice(start, stop)
+            parts.append(
+                pipeline.add_angles(
+                    inputs.kind[run],
+                    inputs.stamp_ns[run],
+                    inputs.value[run],
+                    inputs.second[run],
+                    inputs.has_second[run],
+                )
+            )
+        if stop < inputs.kind.size:
+            x, y = float(inputs.value[stop]), float(inputs.second[stop])
+            parts.append(FilteredBatch.from_samples(pipeline.add_arm_offset(int(inputs.stamp_ns[stop]), x, y)[1]))
+        start = stop + 1
+    return FilteredBatch.concatenate(parts)
 
 
 def estimate_bag(
@@ -177,53 +135,48 @@ def estimate_bag(
     config: EstimatorConfig,
     offline: bool = False,
     overwrite: bool = False,
-    progress: Callable[[int, int], None] | None = None,
+    progress: Progress | None = None,
+    tuning: object | None = None,
 ) -> EstimateSummary:
     """Run the estimator over ``in_bag`` and write its outputs (plus any ground truth) to ``out_bag``.
+
+    Args:
+        offline: the RTS smoother over the whole record instead of the causal filters.
+        progress: called as the run goes (see :data:`Progress`).
+        tuning: ``--offline`` only: how to choose the smoother's process noise from the record
+            (see :mod:`kinematic_estimator.offline.smoothing`); None: the configuration's.
 
     Raises:
         BagError: the input cannot be read (what was estimated before the damage is kept).
     """
     summary = EstimateSummary()
     pipeline = EstimatorPipeline(config)
-    encoder = OutputEncoder(config.base_frame_id, config.geometry, config.publish_markers)
+    report = progress or (lambda phase, done, total: None)
     with BagReader(in_bag) as reader, BagWriter(out_bag, overwrite=overwrite) as writer:
-        total = reader.info.message_count
-        topics = {topic: absolute(topic) for topic in OUTPUT_TYPES}
-        for topic, type_name in OUTPUT_TYPES.items():
-            writer.add_topic(topics[topic], type_name)
-        truth_topics = [t for t in reader.info.topics if t.name.startswith(_GROUND_TRUTH_PREFIX)]
-        for topic in truth_topics:
-            writer.add_topic(topic.name, topic.type)
+        output = OutputWriter(writer, reader, config, summary)
+        decoder = InputDecoder(config.input_mode, config.geometry.arm_radius_m, reader.info.path)
+        total = tactile_total(reader, config.input_mode)
+        if offline:
+            from kinematic_estimator.offline.smoothing import estimate_offline
 
-        def copy(raw: RawMessage) -> None:
-            writer.write_raw(raw.topic, raw.data, raw.log_time_ns, raw.publish_time_ns)
-
-        inputs = _counted(_inputs(reader, config, summary, copy), progress, total)
-        samples = _offline(pipeline, inputs) if offline else _online(pipeline, inputs)
-        for batch in _batches(samples, BATCH):
-            for estimate in pipeline.solve(batch):
-                summary.estimates += 1
-                messages = encoder.encode(estimate)
-                summary.published += bool(messages)
-                for topic, data in messages:
-                    writer.write_raw(topics[topic], data, estimate.stamp_ns)
-    summary.rejected.update(pipeline.counters.rejected)
-    summary.pairing = pipeline.pairing_counters
+            estimate_offline(reader, decoder, pipeline, output, report, total, tuning)
+        else:
+            for batch in reader.batches():
+                output.copy_truth(batch)
+                inputs = decoder.decode(batch.take(decoder.inputs(batch)))
+                summary.inputs += inputs.tactile
+                summary.reject(inputs.rejected)
+                output.emit(pipeline, feed(pipeline, inputs))
+                report("read", summary.inputs, total)
+            output.emit(pipeline, FilteredBatch.from_samples(pipeline.flush()))
+            summary.pairing = pipeline.pairing_counters
+    summary.reject(dict(pipeline.counters.rejected))
     return summary
 
 
-def _counted(items: Iterable[_Input], progress: Callable[[int, int], None] | None, total: int) -> Iterator[_Input]:
-    for count, item in enumerate(items, 1):
-        if progress is not None and count % 2000 == 0:
-            progress(count, total)
-        yield item
+def terminal_progress(phase: str, done: int, total: int) -> None:
+    """The default progress display: :class:`~kinematic_estimator.offline.progress.TerminalProgress`
+    on stderr when it is a terminal, nothing otherwise."""
+    from kinematic_estimator.offline.progress import shared_terminal_progress
 
-
-def terminal_progress(count: int, total: int) -> None:
-    """A one-line progress bar on stderr, only when stderr is a terminal."""
-    if sys.stderr.isatty() and total:
-        fraction = min(1.0, count / total)
-        bar = "#" * int(30 * fraction)
-        sys.stderr.write(f"\r[{bar:<30}] {100 * fraction:5.1f}%")
-        sys.stderr.flush()
+    shared_terminal_progress(sys.stderr)(phase, done, total)

@@ -94,18 +94,21 @@ class EstimateVerb(Verb):
         parser.add_argument("--overwrite", action="store_true")
 
     def main(self, args: argparse.Namespace) -> int:
-        from kinematic_estimator.offline.estimate import estimate_bag, terminal_progress
+        from kinematic_estimator.offline.estimate import estimate_bag
+        from kinematic_estimator.offline.progress import TerminalProgress
 
-        summary = estimate_bag(
-            args.in_bag,
-            args.out_bag,
-            _load_config(args.params),
-            offline=args.offline,
-            overwrite=args.overwrite,
-            progress=terminal_progress,
-        )
-        if sys.stderr.isatty():
-            sys.stderr.write("\n")
+        progress = TerminalProgress(sys.stderr)
+        try:
+            summary = estimate_bag(
+                args.in_bag,
+                args.out_bag,
+                _load_config(args.params),
+                offline=args.offline,
+                overwrite=args.overwrite,
+                progress=progress,
+            )
+        finally:
+            progress.close()
         mode = "offline (RTS smoother)" if args.offline else "online (causal filter)"
         print(
             f"{mode}: {summary.inputs} tactile messages -> {summary.estimates} estimates, "

@@ -17,8 +17,11 @@ above it):
 * :mod:`.config` -- :class:`FilterConfig`, the settings of every filter here;
 * :mod:`.kernels` -- the plain-float Kalman kernels (n = 3, 4) and the fixed-lag adjoint pass;
 * :mod:`.noise` -- :func:`estimate_noise_std`, the noise of a recorded series;
+* :mod:`.steady` -- the online filter's steady-state loops (:meth:`AngleFilter.update_batch`);
 * :mod:`.online` -- :class:`AngleFilter`: the online filter with fixed lag;
-* :mod:`.smoother` -- :func:`smooth_rts`: the offline RTS smoother;
+* :mod:`.recursions` -- the smoother's vectorised linear recursions and passes;
+* :mod:`.smoother` -- :func:`smooth_rts` and :func:`smooth_blocks`: the offline RTS smoother, in
+  bounded memory, with a process noise per interval if given;
 * :mod:`.finite_difference` -- :func:`finite_difference`, the naive baseline.
 
 New filters (e.g. self-tuning ones) go in modules of their own beside :mod:`.online`, built on
@@ -42,7 +45,7 @@ from kinematic_estimator.core.differentiation.online import (
     AngleFilter,
     UpdateStatus,
 )
-from kinematic_estimator.core.differentiation.smoother import smooth_rts
+from kinematic_estimator.core.differentiation.smoother import smooth_blocks, smooth_rts
 
 __all__ = [
     "MODELS",
@@ -56,6 +59,7 @@ __all__ = [
     "model_order",
     "process_noise",
     "process_noise_density",
+    "smooth_blocks",
     "smooth_rts",
     "transition_matrix",
     "unwrap_angle",

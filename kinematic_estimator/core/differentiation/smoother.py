@@ -1,12 +1,13 @@
-"""The offline Rauch-Tung-Striebel smoother over a whole record, vectorised.
+"""The offline Rauch-Tung-Striebel smoother over a whole record, vectorised, in bounded memory.
 
 The forward filter is :class:`~.online.AngleFilter`'s (same model, initialisation and q); the
 backward pass is evaluated in the Bryson-Frazier adjoint form ``x_s = x_pred + P_pred lambda``
 (identical means to the classical RTS form, without inverting the badly conditioned predicted
 covariance). Only the covariance recursion runs per sample, in plain floats (:mod:`.kernels`), and
 on regular sampling only until it has converged; the mean passes are linear recursions solved in
-blocks with numpy, over chunks of :data:`CHUNK_SAMPLES` samples (bounded temporaries). Measured:
-1e6 samples in ~2.5 s regular, ~6 s with jittered stamps.
+blocks with numpy (:mod:`.recursions`). The record is processed in blocks of
+:data:`CHUNK_SAMPLES` intervals by checkpointing (:func:`smooth_blocks`), so memory is one block's
+tables whatever the record's length; the process noise may change from interval to interval.
 """
 
 from __future__ import annotations
@@ -24,8 +25,6 @@ from kinematic_estimator.core.differentiation.config import FilterConfig
 from kinematic_estimator.core.differentiation.kernels import ANGLE_UPDATE, PREDICT_COV, RATE_UPDATE, initial_state
 from kinematic_estimator.core.differentiation.model import (
     DIAG,
-    FULL,
-    ORDERS,
     PAIRS,
     Q_COEF,
     Q_POWER,
@@ -34,6 +33,13 @@ from kinematic_estimator.core.differentiation.model import (
     unpack,
 )
 from kinematic_estimator.core.differentiation.noise import DIFFERENCE_ORDER, estimate_noise_std
+from kinematic_estimator.core.differentiation.recursions import (
+    backward_adjoints,
+    forward_means,
+    gains,
+    packed_matvec,
+    taylor_table,
+)
 
 __all__ = [
     "CHUNK_SAMPLES",
@@ -45,126 +51,6 @@ __all__ = [
 CHUNK_SAMPLES = 1 << 14  # intervals per block of the offline smoother (its memory: ~1 KiB per interval)
 
 _CONVERGED_TOL = 1e-12  # relative change at which the offline Riccati recursion counts as steady
-
-
-def _linear_recursion(m: NDArray[np.float64], u: NDArray[np.float64], x0: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Solve ``x_j = m_j x_{j-1} + u_j`` for j = 0..L-1 from ``x_{-1} = x0``: m (L, n, n), u (L, n) -> (L, n).
-
-    Vectorised over c = L // b blocks of b ~ sqrt(L) steps (copied block-major so that each step
-    reads contiguous memory): one pass through all blocks at once from zero state, which also
-    yields each block's transition product; a short sequential pass for the block start states;
-    a second pass through all blocks from those. The last L mod b steps run one by one.
-    """
-    size, n = u.shape
-    b = max(1, math.isqrt(size))
-    blocks = size // b
-    whole = blocks * b
-    mb = np.ascontiguousarray(m[:whole].reshape(blocks, b, n, n).swapaxes(0, 1))
-    ub = np.ascontiguousarray(u[:whole].reshape(blocks, b, n).swapaxes(0, 1))
-    local, phi = ub[0].copy(), mb[0].copy()
-    for j in range(1, b):
-        local = np.einsum("cik,ck->ci", mb[j], local) + ub[j]
-        phi = mb[j] @ phi
-    starts = np.empty((blocks, n))
-    state = np.asarray(x0, dtype=np.float64)
-    for c in range(blocks):
-        starts[c] = state
-        state = phi[c] @ state + local[c]
-    out_b = np.empty((b, blocks, n))
-    for j in range(b):
-        starts = np.einsum("cik,ck->ci", mb[j], starts) + ub[j]
-        out_b[j] = starts
-    out = np.empty((size, n))
-    out[:whole] = out_b.swapaxes(0, 1).reshape(whole, n)
-    for j in range(whole, size):
-        state = m[j] @ state + u[j]
-        out[j] = state
-    return out
-
-
-def _constant_recursion(m: NDArray[np.float64], u: NDArray[np.float64], x0: NDArray[np.float64]) -> NDArray[np.float64]:
-    """:func:`_linear_recursion` for one matrix m (n, n) at every step (steady sampling and gain).
-
-    Blocks of b ~ sqrt(L) steps: one pass through all blocks at once from zero state (a matrix
-    product per step), a short sequential pass for the block start states, then each block's
-    states as its local ones plus ``m^(j+1)`` times its start (one product with the powers of m).
-    """
-    size, n = u.shape
-    b = max(1, math.isqrt(size))
-    blocks = size // b
-    whole = blocks * b
-    ub = u[:whole].reshape(blocks, b, n)
-    local = np.empty((blocks, b, n))
-    acc = np.zeros((blocks, n))
-    mt = m.T
-    for j in range(b):
-        acc = acc @ mt + ub[:, j]
-        local[:, j] = acc
-    powers = np.empty((b, n, n))
-    power = m
-    for j in range(b):
-        powers[j] = power
-        power = m @ power
-    starts = np.empty((blocks, n))
-    state = np.asarray(x0, dtype=np.float64)
-    step = powers[-1]
-    for c in range(blocks):
-        starts[c] = state
-        state = step @ state + local[c, -1]
-    out = np.empty((size, n))
-    out[:whole] = (local + np.einsum("jnk,ck->cjn", powers, starts)).reshape(whole, n)
-    for j in range(whole, size):
-        state = m @ state + u[j]
-        out[j] = state
-    return out
-
-
-_CONSTANT_MIN = 256  # steps from which a constant tail is worth its own recursion
-
-
-def _constant_from(*tables: NDArray[np.float64]) -> int:
-    """The first row from which every table's rows all equal its last row (len: none)."""
-    size = tables[0].shape[0]
-    start = 0
-    for table in tables:
-        rows = table.reshape(size, -1)
-        differs = np.any(rows != rows[-1], axis=1)
-        start = max(start, int(np.flatnonzero(differs)[-1]) + 1 if differs.any() else 0)
-    return start if size - start >= _CONSTANT_MIN else size
-
-
-def _taylor_table(dt_s: NDArray[np.float64], order: int) -> NDArray[np.float64]:
-    """``dt^k / k!`` for k = 0..n-1, shape (L, n)."""
-    k = np.arange(order)
-    return dt_s[:, None] ** k / np.array([math.factorial(i) for i in k])
-
-
-def _transition_table(taylor: NDArray[np.float64], order: int) -> NDArray[np.float64]:
-    """Stacked F, shape (L, n, n), from the Taylor table (L, n)."""
-    f = np.zeros((taylor.shape[0], order * order))
-    for i in range(order):
-        f[:, i * (order + 1) : (i + 1) * order] = taylor[:, : order - i]
-    return f.reshape(-1, order, order)
-
-
-def _apply_transition(taylor: NDArray[np.float64], v: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Stacked F v, shape (L, n), with F given by its Taylor table (L, n) and v (L, n)."""
-    order = v.shape[1]
-    out = v.copy()
-    for i in range(order - 1):
-        for k in range(i + 1, order):
-            out[:, i] += taylor[:, k - i] * v[:, k]
-    return out
-
-
-def _packed_matvec(p: NDArray[np.float64], v: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Stacked P v, shape (L, n), for packed symmetric P (L, n(n+1)/2) and v (L, n)."""
-    order = v.shape[1]
-    out = np.zeros_like(v)
-    for i, row in enumerate(FULL[order]):
-        for j, k in enumerate(row):
-            out[:, i] += p[:, k] * v[:, j]
-    return out
 
 
 def _run_ends(keys: NDArray[np.float64]) -> NDArray[np.int64]:
@@ -258,89 +144,6 @@ def _riccati(
     return out, _Riccati(p, prev, compare, tuple(keys[-1].tolist()) if size else state.key, fill)
 
 
-def _gains(
-    p_pred: NDArray[np.float64], r: tuple[float, float | None]
-) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Kalman gains K (L, n, m) and inverse innovation covariances S^-1 (L, m, m); m = 1 or 2."""
-    order = _ORDER_OF_PACKED[p_pred.shape[1]]
-    col0 = p_pred[:, list(FULL[order][0])]
-    if r[1] is None:
-        s_inv = 1.0 / (col0[:, 0] + r[0])
-        return (col0 * s_inv[:, None])[:, :, None], s_inv[:, None, None]
-    col1 = p_pred[:, list(FULL[order][1])]
-    a, b, d = col0[:, 0] + r[0], col0[:, 1], col1[:, 1] + r[1]
-    s_inv = np.stack((np.stack((d, -b), -1), np.stack((-b, a), -1)), -2) / (a * d - b * b)[:, None, None]
-    return np.stack((col0, col1), axis=2) @ s_inv, s_inv
-
-
-_ORDER_OF_PACKED = {n * (n + 1) // 2: n for n in ORDERS.values()}
-
-
-def _forward_means(
-    taylor: NDArray[np.float64],
-    gain: NDArray[np.float64],
-    s_inv: NDArray[np.float64],
-    ys: NDArray[np.float64],
-    x0: NDArray[np.float64],
-) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
-    """Forward pass over L samples after a filtered state x0 (n,).
-
-    ``x_filt_k = (I - K_k H) F_k x_filt_{k-1} + K_k y_k``, solved as one linear recursion.
-
-    Returns:
-        predicted means x_pred (L, n), adjoint inputs ``w = H^T S^-1 nu`` (L, n), last x_filt (n,).
-    """
-    m = ys.shape[1]
-
-    def closed_loop(rows: slice) -> NDArray[np.float64]:
-        closed = _transition_table(taylor[rows], x0.size)
-        hf = closed[:, :m, :].copy()
-        for h in range(m):  # (I - K H) F = F - K (H F)
-            closed -= gain[rows, :, h, None] * hf[:, None, h, :]
-        return closed
-
-    u = np.einsum("lim,lm->li", gain, ys)
-    steady = _constant_from(taylor, gain)
-    x_filt = np.empty_like(u)
-    if steady:
-        x_filt[:steady] = _linear_recursion(closed_loop(slice(0, steady)), u[:steady], x0)
-    if steady < u.shape[0]:
-        start = x_filt[steady - 1] if steady else x0
-        x_filt[steady:] = _constant_recursion(closed_loop(slice(-1, None))[0], u[steady:], start)
-    x_pred = _apply_transition(taylor, np.concatenate((x0[None], x_filt[:-1])))
-    weights = np.zeros_like(x_pred)
-    weights[:, :m] = np.einsum("lmk,lk->lm", s_inv, ys - x_pred[:, :m])
-    return x_pred, weights, x_filt[-1]
-
-
-def _backward_adjoints(
-    taylor_next: NDArray[np.float64],
-    gain: NDArray[np.float64],
-    weights: NDArray[np.float64],
-    lam_after: NDArray[np.float64],
-) -> NDArray[np.float64]:
-    """Adjoints (L, n): ``lambda_k = (F_{k+1} (I - K_k H))^T lambda_{k+1} + w_k``, backwards.
-
-    taylor_next: Taylor table of F_{k+1} (L, n); lam_after: lambda after the last sample (n,).
-    """
-
-    def transposed(rows: slice) -> NDArray[np.float64]:
-        back = _transition_table(taylor_next[rows], weights.shape[1])  # F_{k+1} - (F_{k+1} K_k) H
-        for h in range(gain.shape[2]):
-            back[:, :, h] -= _apply_transition(taylor_next[rows], gain[rows, :, h])
-        return back.transpose(0, 2, 1)
-
-    steady = _constant_from(taylor_next, gain)
-    lam = np.empty_like(weights)
-    after = lam_after
-    if steady < weights.shape[0]:  # the constant tail first (the recursion runs backwards)
-        lam[steady:] = _constant_recursion(transposed(slice(-1, None))[0], weights[steady:][::-1], after)[::-1]
-        after = lam[steady]
-    if steady:
-        lam[:steady] = _linear_recursion(transposed(slice(0, steady))[::-1], weights[:steady][::-1], after)[::-1]
-    return lam
-
-
 class _Segment:
     """One gap-free segment of M samples, smoothed in blocks of intervals by checkpointing.
 
@@ -361,8 +164,10 @@ class _Segment:
         q: QSource,
         first: int,
         block: int,
+        progress: Callable[[int], None] | None = None,
     ) -> None:
         self.t_ns, self.y, self.rates, self.order, self.first, self.block = t_ns, y, rates, order, first, block
+        self.progress = progress
         self.q = q
         self.r_used = (r[0], None if rates is None else r[1])
         self.x0, self.p0 = initial_state(order, float(y[0]), None if rates is None else float(rates[0]), *r)
@@ -376,15 +181,17 @@ class _Segment:
         if q.shape != dt_ns.shape or not np.all(np.isfinite(q) & (q >= 0.0)):
             raise ValueError(f"process noise for intervals {self.first + c.start}..: must be {dt_ns.size} values >= 0")
         q_table = q[:, None] * np.array(Q_COEF[self.order]) * dt_s[:, None] ** np.array(Q_POWER[self.order])
-        return _taylor_table(dt_s, self.order), q_table, np.stack((dt_ns.astype(np.float64), q), axis=1), dt_s
+        return taylor_table(dt_s, self.order), q_table, np.stack((dt_ns.astype(np.float64), q), axis=1), dt_s
 
     def _forward(self, c: slice, riccati: _Riccati, x: NDArray[np.float64]):
         taylor, q_table, keys, _ = self._tables(c)
         p_pred, riccati = _riccati(riccati, keys, taylor, q_table, self.r_used)
-        gain, s_inv = _gains(p_pred, self.r_used)
+        gain, s_inv = gains(p_pred, self.r_used)
         cy = slice(c.start + 1, c.stop + 1)
         ys = self.y[cy, None] if self.rates is None else np.stack((self.y[cy], self.rates[cy]), axis=1)
-        x_pred, weights, x = _forward_means(taylor, gain, s_inv, ys, x)
+        x_pred, weights, x = forward_means(taylor, gain, s_inv, ys, x)
+        if self.progress is not None:
+            self.progress(c.stop - c.start + (c.start == 0))
         return (taylor, gain, p_pred, x_pred, weights), riccati, x.copy()  # a copy: not a view of the block
 
     def blocks(self) -> list[slice]:
@@ -393,6 +200,8 @@ class _Segment:
     def smoothed(self) -> Iterator[tuple[int, NDArray[np.float64]]]:
         """(first sample, smoothed full states) of consecutive pieces of the segment, last piece first."""
         if self.intervals == 0:
+            if self.progress is not None:
+                self.progress(2)
             yield 0, np.array([self.x0])
             return
         riccati = _Riccati(self.p0, self.p0, False, None, None)
@@ -406,8 +215,8 @@ class _Segment:
         for c, (riccati, x) in zip(reversed(self.blocks()), reversed(checkpoints), strict=True):
             (taylor, gain, p_pred, x_pred, weights), _, _ = self._forward(c, riccati, x)
             following = taylor[-1:] if taylor_after is None else taylor_after
-            lam_c = _backward_adjoints(np.concatenate((taylor[1:], following)), gain, weights, lam)
-            states = x_pred + _packed_matvec(p_pred, lam_c)
+            lam_c = backward_adjoints(np.concatenate((taylor[1:], following)), gain, weights, lam)
+            states = x_pred + packed_matvec(p_pred, lam_c)
             lam, taylor_after = lam_c[0], taylor[:1]
             if c.start == 0:
                 dt0 = float(self.t_ns[1] - self.t_ns[0]) * 1e-9
@@ -440,6 +249,7 @@ def smooth_blocks(
     rates_rad_s: ArrayLike | None = None,
     process_noise: float | ArrayLike | QSource | None = None,
     block: int | None = None,
+    progress: Callable[[int], None] | None = None,
 ) -> Iterator[tuple[int, NDArray[np.float64]]]:
     """:func:`smooth_rts` in bounded memory: ``(first sample index, [angle, rate, accel] (B, 3))``
     for consecutive pieces of the record, **last piece first** (a backward pass yields them so).
@@ -476,7 +286,7 @@ def smooth_blocks(
     size = CHUNK_SAMPLES if block is None else block
     for a, b in reversed(list(itertools.pairwise(bounds))):
         seg_rates = None if rates is None else rates[a:b]
-        segment = _Segment(t[a:b], y[a:b], seg_rates, order, r, q, a, size)
+        segment = _Segment(t[a:b], y[a:b], seg_rates, order, r, q, a, size, progress)
         for first, states in segment.smoothed():
             yield a + first, states[:, :3]
 
@@ -499,7 +309,7 @@ def smooth_rts(
     ``process_noise`` replaces that q by one chosen from the data, per interval if need be (see
     :func:`smooth_blocks`, which computes this in bounded memory).
 
-    Vectorised (:func:`_linear_recursion`, in blocks of :data:`CHUNK_SAMPLES` samples); only the covariance
+    Vectorised (:func:`~.recursions.linear_recursion`, in blocks of :data:`CHUNK_SAMPLES` samples); only the covariance
     recursion runs per sample in plain floats, and on regular sampling only until it has
     converged. Measured: 1e6 samples in ~2.5 s regular, ~6 s with jittered stamps.
 
