@@ -29,10 +29,11 @@ from std_msgs.msg import Header
 
 from kinematic_estimator import conversions
 from kinematic_estimator.core.config import default_values, estimator_config
-from kinematic_estimator.core.differentiation import smooth_rts
+from kinematic_estimator.core.differentiation import smooth_rts, smoother
 from kinematic_estimator.core.pairing import ApproximateTimePairer
 from kinematic_estimator.core.pipeline import EstimatorPipeline, FilteredSample, Side
 from kinematic_estimator.interface import LEFT_OFFSET_TOPIC, OUTPUT_TYPES, TACTILE_TYPES, absolute
+from kinematic_estimator.offline import smoothing
 from kinematic_estimator.offline.estimate import estimate_bag
 from kinematic_estimator.offline.synth import ARM_FRAMES, Scenario, tactile_topics, trajectory
 from msg_tools.bag import BagReader, BagWriter, decode_message
@@ -197,11 +198,13 @@ def test_online_fast_path_writes_the_per_sample_messages_byte_for_byte(tmp_path:
     assert summary.estimates > summary.published  # the singular passage publishes nothing
 
 
-def test_offline_fast_path_matches_the_whole_record_smoother(tmp_path: Path) -> None:
+def test_offline_fast_path_matches_the_whole_record_smoother(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     bag = tmp_path / "in"
     _hostile_bag(bag, seed=1)
+    expected, rejected, pairing = _per_sample(bag, CONFIG, offline=True)  # one block: the whole record
+    monkeypatch.setattr(smoother, "CHUNK_SAMPLES", 700)  # checkpointed blocks, as in a long bag
+    monkeypatch.setattr(smoothing, "WRITE_BLOCK", 500)
     summary = estimate_bag(bag, tmp_path / "out", CONFIG, offline=True)
-    expected, rejected, pairing = _per_sample(bag, CONFIG, offline=True)
     got = _written(tmp_path / "out")
     assert summary.rejected == rejected and summary.pairing == pairing
     worst = 0.0
@@ -214,6 +217,7 @@ def test_offline_fast_path_matches_the_whole_record_smoother(tmp_path: Path) -> 
             va, vb = _numbers(deserialize_message(a, message_type)), _numbers(deserialize_message(b, message_type))
             worst = max(worst, float(np.max(np.abs(va - vb) / (1.0 + np.abs(vb)))))
     assert worst < 1e-9, worst
+    print(f"offline fast path against the whole-record smoother: worst relative difference {worst:.1e}")
 
 
 def _numbers(msg) -> np.ndarray:
