@@ -6,6 +6,7 @@ package is installed (pip or colcon), without importing the estimator itself::
 
     msg_tools synth OUT_BAG [--scenario FILE] [--params FILE] [--rate HZ] [--duration S] [--noise RAD] ...
     msg_tools estimate IN_BAG OUT_BAG [--params FILE] [--offline]
+    msg_tools estimate IN_BAG_OR_FOLDER [...] OUT_FOLDER [--jobs N] [--params FILE] [--offline]
     msg_tools evaluate BAG [--skip S]
     msg_tools plot BAG -o FIG.png [--kind acceleration|velocity|position]
 
@@ -18,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 from kinematic_estimator.core.config import INPUT_MODES
 from msg_tools.verb import Verb
@@ -80,13 +82,25 @@ class SynthVerb(Verb):
 
 
 class EstimateVerb(Verb):
-    """``msg_tools estimate``: the node's pipeline over a bag, its outputs into another."""
+    """``msg_tools estimate``: the node's pipeline over a bag, its outputs into another; or over many
+    bags (several, or folders of them) into an output folder, in parallel."""
 
-    help = "run the estimator on a bag, without DDS"
+    help = "run the estimator on a bag (or many, in parallel), without DDS"
 
     def add_arguments(self, parser: argparse.ArgumentParser) -> None:
-        parser.add_argument("in_bag")
-        parser.add_argument("out_bag")
+        parser.usage = (
+            "msg_tools estimate [options] IN_BAG OUT_BAG\n"
+            "       msg_tools estimate [options] IN_BAG_OR_FOLDER [...] OUT_FOLDER\n"
+            "       msg_tools estimate [options] IN_BAG_OR_FOLDER [...] -o OUT_FOLDER"
+        )
+        parser.add_argument(
+            "paths",
+            nargs="+",
+            metavar="PATH",
+            help="IN_BAG OUT_BAG; or bags and folders of bags, then the output folder (or give it with -o)",
+        )
+        parser.add_argument("-o", "--output-dir", help="output folder: every bag into OUT_FOLDER/<its name>")
+        parser.add_argument("-j", "--jobs", type=int, help="bags estimated at once (default: one per core)")
         parser.add_argument("--params", help="estimator parameter file (default: config/estimator.yaml)")
         parser.add_argument(
             "--offline", action="store_true", help="non-causal RTS smoother instead of the online filter"
@@ -94,14 +108,27 @@ class EstimateVerb(Verb):
         parser.add_argument("--overwrite", action="store_true")
 
     def main(self, args: argparse.Namespace) -> int:
+        from kinematic_estimator.offline.many import is_bag
+
+        paths = list(args.paths)
+        if args.jobs is not None and args.jobs < 1:
+            raise ValueError(f"--jobs must be at least 1, got {args.jobs}")
+        if args.output_dir is None and len(paths) < 2:
+            raise ValueError("estimate needs an output: IN_BAG OUT_BAG, or an output folder (last, or -o)")
+        if args.output_dir is None and len(paths) == 2 and is_bag(Path(paths[0])):
+            return self._one(args, paths[0], paths[1])
+        out_dir = Path(args.output_dir) if args.output_dir is not None else Path(paths.pop())
+        return self._many(args, paths, out_dir)
+
+    def _one(self, args: argparse.Namespace, in_bag: str, out_bag: str) -> int:
         from kinematic_estimator.offline.estimate import estimate_bag
         from kinematic_estimator.offline.progress import TerminalProgress
 
         progress = TerminalProgress(sys.stderr)
         try:
             summary = estimate_bag(
-                args.in_bag,
-                args.out_bag,
+                in_bag,
+                out_bag,
                 _load_config(args.params),
                 offline=args.offline,
                 overwrite=args.overwrite,
@@ -112,11 +139,47 @@ class EstimateVerb(Verb):
         mode = "offline (RTS smoother)" if args.offline else "online (causal filter)"
         print(
             f"{mode}: {summary.inputs} tactile messages -> {summary.estimates} estimates, "
-            f"{summary.published} published to {args.out_bag}"
+            f"{summary.published} published to {out_bag}"
         )
         if summary.rejected:
             print("rejected: " + ", ".join(f"{k} {v}" for k, v in sorted(summary.rejected.items())))
         return 0
+
+    def _many(self, args: argparse.Namespace, inputs: list[str], out_dir: Path) -> int:
+        import warnings
+
+        from kinematic_estimator.offline.many import Outcome, bags_in, estimate_many
+        from kinematic_estimator.offline.progress import TerminalProgress
+        from msg_tools.errors import BagWarning
+
+        bags = bags_in(inputs)
+        progress = TerminalProgress(sys.stderr)
+
+        def said(outcome: Outcome) -> None:
+            progress.close()
+            for text in outcome.warnings:
+                warnings.warn(f"{outcome.in_bag}: {text}", BagWarning, stacklevel=2)
+            if outcome.error is not None:
+                print(f"msg_tools estimate: error: {outcome.in_bag}: {outcome.error}", file=sys.stderr)
+                return
+            s = outcome.summary
+            rejected = ", ".join(f"{k} {v}" for k, v in sorted(s.rejected.items()))
+            print(
+                f"{outcome.in_bag} -> {outcome.out_bag}: {s.inputs} tactile messages -> {s.estimates} estimates, "
+                f"{s.published} published ({outcome.seconds:.1f} s){'; rejected: ' + rejected if rejected else ''}",
+                flush=True,
+            )
+
+        try:
+            outcomes = estimate_many(
+                bags, out_dir, _load_config(args.params), args.offline, args.overwrite, args.jobs, progress, said
+            )
+        finally:
+            progress.close()
+        failed = sum(o.error is not None for o in outcomes)
+        mode = "offline (RTS smoother)" if args.offline else "online (causal filter)"
+        print(f"{mode}: {len(outcomes) - failed} of {len(outcomes)} bags estimated into {out_dir}")
+        return 1 if failed else 0
 
 
 class EvaluateVerb(Verb):

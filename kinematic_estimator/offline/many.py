@@ -1,0 +1,217 @@
+"""Many bags at once: ``msg_tools estimate IN... OUT_DIR`` (or a folder of bags), over the machine's cores.
+
+Each input is a bag (a directory with ``metadata.yaml`` or ``.mcap`` files, or a bare ``.mcap``)
+or a folder of bags (every bag directly inside it, in natural order). Every bag is estimated into
+``OUT_DIR/<its name>`` by :func:`~kinematic_estimator.offline.estimate.estimate_bag` in a worker
+process of its own (``--jobs N``, default: one per core), so one bag's failure -- a damaged file,
+an output that exists -- is reported and the others still finish. The progress line adds up the
+tactile input of all bags.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import multiprocessing
+import os
+import re
+import time
+import warnings
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from kinematic_estimator.core.config import EstimatorConfig
+from msg_tools.errors import BagError, BagNotFoundError, BagWarning, one_line
+
+__all__ = ["Outcome", "bags_in", "estimate_many", "is_bag", "output_paths"]
+
+_PHASES = {False: ("read",), True: ("read", "smooth", "write")}
+
+
+def is_bag(path: Path) -> bool:
+    """Whether ``path`` is a bag: a ``.mcap`` file, or a directory with metadata.yaml or .mcap files."""
+    if path.is_file():
+        return path.suffix == ".mcap"
+    return path.is_dir() and ((path / "metadata.yaml").is_file() or any(p.suffix == ".mcap" for p in path.iterdir()))
+
+
+def _natural(path: Path) -> list[Any]:
+    return [int(part) if part.isdigit() else part for part in re.split(r"(\d+)", path.name)]
+
+
+def bags_in(paths: Sequence[str | os.PathLike[str]]) -> list[Path]:
+    """The bags named by ``paths``: each a bag, or a folder of bags (the bags directly inside it).
+
+    Raises:
+        BagNotFoundError: a path that does not exist, or a folder with no bag in it.
+    """
+    out: list[Path] = []
+    for name in paths:
+        path = Path(name)
+        if not path.exists():
+            raise BagNotFoundError(f"{path}: no such file or directory")
+        if is_bag(path):
+            out.append(path)
+            continue
+        found = sorted((p for p in path.iterdir() if is_bag(p)), key=_natural) if path.is_dir() else []
+        if not found:
+            raise BagNotFoundError(f"{path}: neither a bag nor a folder of bags")
+        out += found
+    return out
+
+
+def output_paths(bags: Sequence[Path], out_dir: Path) -> list[Path]:
+    """``out_dir/<name>`` per bag (a bare ``.mcap`` without its suffix).
+
+    Raises:
+        BagError: two bags would be written to the same output, or one to its own input.
+    """
+    outs = [out_dir / (bag.stem if bag.is_file() else bag.name) for bag in bags]
+    seen: dict[Path, Path] = {}
+    for bag, out in zip(bags, outs, strict=True):
+        if out in seen:
+            raise BagError(
+                f"{seen[out]} and {bag} would both be written to {out}: rename one, or use two output folders"
+            )
+        if out.resolve() == bag.resolve():
+            raise BagError(f"{bag}: its output {out} would replace it; choose another output folder")
+        seen[out] = bag
+    return outs
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """How one bag went: its summary, or the error that stopped it (one line)."""
+
+    in_bag: Path
+    out_bag: Path
+    summary: Any | None  # EstimateSummary
+    error: str | None
+    seconds: float
+    warnings: tuple[str, ...] = ()
+
+
+_REPORTS: Any = None  # the worker's end of the progress queue (set by _start_worker)
+
+
+def _start_worker(reports: Any) -> None:
+    global _REPORTS
+    _REPORTS = reports
+
+
+def _run_one(
+    index: int,
+    in_bag: Path,
+    out_bag: Path,
+    config: EstimatorConfig,
+    offline: bool,
+    overwrite: bool,
+    here: Callable[[int, str, int, int], None] | None = None,
+) -> Outcome:
+    """One bag (in a worker process, or in this one): an Outcome, never an exception."""
+    from kinematic_estimator.offline.estimate import estimate_bag
+
+    start = time.monotonic()
+    last = [0.0]
+
+    def report(phase: str, done: int, total: int) -> None:
+        if here is not None:
+            here(index, phase, done, total)
+            return
+        now = time.monotonic()
+        if _REPORTS is not None and (now - last[0] >= 0.2 or done >= total):
+            last[0] = now
+            _REPORTS.put((index, phase, done, total))
+
+    summary, error = None, None
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", BagWarning)
+        try:
+            summary = estimate_bag(in_bag, out_bag, config, offline=offline, overwrite=overwrite, progress=report)
+        except (BagError, OSError, ValueError) as exc:
+            error = one_line(exc)
+        except Exception as exc:  # an unexpected failure must not take the other bags with it
+            error = f"{type(exc).__name__}: {one_line(exc)}"
+    said = tuple(str(w.message) for w in caught if issubclass(w.category, BagWarning))
+    return Outcome(in_bag, out_bag, summary, error, time.monotonic() - start, said)
+
+
+def estimate_many(
+    bags: Sequence[Path],
+    out_dir: Path,
+    config: EstimatorConfig,
+    offline: bool = False,
+    overwrite: bool = False,
+    jobs: int | None = None,
+    progress: Callable[[str, int, int], None] | None = None,
+    on_outcome: Callable[[Outcome], None] | None = None,
+) -> list[Outcome]:
+    """Estimate every bag into ``out_dir`` (created if missing), ``jobs`` at a time; outcomes in input order.
+
+    ``progress(phase, done, total)`` sees the phase ``"bags"``: the work done in all bags (tactile
+    messages read, and ``--offline`` smoothed and written), ``on_outcome`` each bag as it finishes.
+    """
+    outs = output_paths(bags, out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    workers = max(1, min(jobs or os.cpu_count() or 1, len(bags)))
+    totals = _tactile_totals(bags, config)
+    phases = _PHASES[offline]
+    done: dict[tuple[int, str], int] = {}
+    grand_total = sum(totals) * len(phases)
+
+    def show() -> None:
+        if progress is not None:
+            progress("bags", sum(done.values()), grand_total)
+
+    def take(index: int, phase: str, count: int, total: int) -> None:
+        if phase in phases:  # each phase of a bag counts as much as its tactile input
+            done[(index, phase)] = round(totals[index] * count / total) if total else 0
+            show()
+
+    results: list[Outcome | None] = [None] * len(bags)
+    if workers == 1:  # one at a time: here, no worker process to start
+        for index, (bag, out) in enumerate(zip(bags, outs, strict=True)):
+            results[index] = outcome = _run_one(index, bag, out, config, offline, overwrite, take)
+            if on_outcome is not None:
+                on_outcome(outcome)
+        return [r for r in results if r is not None]
+    context = multiprocessing.get_context("spawn")  # no fork of a process that holds rclpy's state
+    reports = context.SimpleQueue() if progress is not None else None
+    with concurrent.futures.ProcessPoolExecutor(workers, context, _start_worker, (reports,)) as pool:
+        futures = {
+            pool.submit(_run_one, i, bag, out, config, offline, overwrite): i
+            for i, (bag, out) in enumerate(zip(bags, outs, strict=True))
+        }
+        pending = set(futures)
+        while pending:
+            finished, pending = concurrent.futures.wait(pending, timeout=0.2)
+            while reports is not None and not reports.empty():
+                take(*reports.get())
+            for future in finished:
+                index = futures[future]
+                outcome = future.result()
+                results[index] = outcome
+                for phase in phases:
+                    done[(index, phase)] = totals[index]
+                show()
+                if on_outcome is not None:
+                    on_outcome(outcome)
+    return [r for r in results if r is not None]
+
+
+def _tactile_totals(bags: Sequence[Path], config: EstimatorConfig) -> list[int]:
+    """The tactile messages of each bag (0 for one that cannot be opened: its worker will say why)."""
+    from kinematic_estimator.offline.estimate import tactile_total
+    from msg_tools.bag import BagReader
+
+    totals = []
+    for bag in bags:
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", BagWarning)  # its worker reports them
+                with BagReader(bag) as reader:
+                    totals.append(tactile_total(reader, config.input_mode))
+        except (BagError, OSError):
+            totals.append(0)
+    return totals
