@@ -22,7 +22,7 @@ HEADERS = (
     "== 2. Offline throughput",
     "== 3. Accuracy",
 )
-COLUMNS = ("lat med ms", "samples/s", "truth-tuned")  # one column heading of each part's main table
+COLUMNS = ("lat med ms", "x rosbags", "truth-tuned")  # one column heading of each part's main table
 
 
 def test_quick_bench_runs_and_prints_its_three_tables() -> None:
