@@ -155,21 +155,21 @@ def test_mcap_writer_writes_the_bytes_of_mcaps_own_writer(compression: str, chun
     kind = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "": CompressionType.NONE}[compression]
     theirs = io.BytesIO()
     _calls(Writer(theirs, chunk_size=chunk_size, compression=kind), False, payloads, times)
-    for rows in (False, True):
+    for rows, background in ((False, False), (True, False), (True, True)):
         ours = io.BytesIO()
-        _calls(McapWriter(ours, chunk_size=chunk_size, compression=compression), rows, payloads, times)
-        assert ours.getvalue() == theirs.getvalue(), rows
+        _calls(McapWriter(ours, chunk_size, compression, background), rows, payloads, times)
+        assert ours.getvalue() == theirs.getvalue(), (rows, background)
 
 
 def test_write_rows_gives_the_bag_of_write_raw(tmp_path: Path) -> None:
     rng = np.random.default_rng(5)
     a, b = rng.integers(0, 256, (500, 20), dtype=np.uint8), rng.integers(0, 256, (500, 33), dtype=np.uint8)
     times = np.cumsum(rng.integers(1, 1000, 500)) + 10**9
-    for name in ("raw", "rows"):
-        with BagWriter(tmp_path / name / "bag", chunk_size=2000) as writer:
+    for name in ("raw", "rows", "background"):
+        with BagWriter(tmp_path / name / "bag", chunk_size=2000, background=name == "background") as writer:
             writer.add_topic("/a", "std_msgs/msg/String")
             writer.add_topic("/b", "std_msgs/msg/String")
-            if name == "rows":
+            if name != "raw":
                 writer.write_rows(["/a", "/b"], [a[:250], b[:250]], times[:250])
                 writer.write_rows(["/b"], [b[250:]], times[250:], times[250:] + 3)
                 writer.write_rows(["/a"], [a[250:]], times[250:])
@@ -181,9 +181,10 @@ def test_write_rows_gives_the_bag_of_write_raw(tmp_path: Path) -> None:
                     writer.write_raw("/b", b[k].tobytes(), int(times[k]), int(times[k]) + 3)
                 for k in range(250, 500):
                     writer.write_raw("/a", a[k].tobytes(), int(times[k]))
-    raw, rows = (tmp_path / name / "bag" for name in ("raw", "rows"))
-    assert (raw / "bag_0.mcap").read_bytes() == (rows / "bag_0.mcap").read_bytes()
-    assert (raw / "metadata.yaml").read_text() == (rows / "metadata.yaml").read_text()
+    raw, rows, background = (tmp_path / name / "bag" for name in ("raw", "rows", "background"))
+    for other in (rows, background):
+        assert (raw / "bag_0.mcap").read_bytes() == (other / "bag_0.mcap").read_bytes()
+        assert (raw / "metadata.yaml").read_text() == (other / "metadata.yaml").read_text()
     with BagWriter(tmp_path / "bad") as writer, pytest.raises(ValueError, match="payloads"):
         writer.add_topic("/a", "std_msgs/msg/String")
         writer.write_rows(["/a"], [a[:3].astype(np.int16)], times[:3])

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from kinematic_estimator.core.config import default_values, estimator_config
-from kinematic_estimator.core.differentiation import AngleFilter, FilterConfig, online
+from kinematic_estimator.core.differentiation import AngleFilter, FilterConfig, UpdateStatus, online
 from kinematic_estimator.core.differentiation.kernels import PREDICT_MEAN
 from kinematic_estimator.core.differentiation.model import taylor_coefficients
 from kinematic_estimator.core.pairing import ApproximateTimePairer
@@ -87,10 +87,11 @@ def test_update_batch_is_update_bit_for_bit(case: str, model: str, monkeypatch: 
     statuses, states, lasts = [], [], []
     for start in range(0, len(t), 1000):  # in pieces: the state carries over
         part = slice(start, start + 1000)
-        s, x, last = batch.update_batch(t[part], y[part], r[part])
-        statuses += s
-        states.append(x)
-        lasts.append(last)
+        update = batch.update_batch(t[part], y[part], r[part])
+        statuses += update.statuses
+        states.append(update.states)
+        lasts.append(update.last_stamps_ns)
+        assert update.restarts == [k for k, s in enumerate(update.statuses) if s is UpdateStatus.REINITIALISED]
     assert statuses == expected_status
     assert np.concatenate(lasts).tolist() == expected_last
     np.testing.assert_array_equal(np.concatenate(states)[:, :3], np.array(expected_x))

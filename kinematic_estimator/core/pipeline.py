@@ -271,18 +271,17 @@ class EstimatorPipeline:
             member_rates = None
             if use_rate and has_rate[members].any():  # type: ignore[index]
                 member_rates = [float(r) if h else None for r, h in zip(rates[members], has_rate[members], strict=True)]  # type: ignore[index]
-            statuses, states, lasts = self._filters[side].update_batch(
-                stamps[members].tolist(), angles[members].tolist(), member_rates
-            )
-            restarts = np.fromiter((s is UpdateStatus.REINITIALISED for s in statuses), bool, len(statuses))
+            update = self._filters[side].update_batch(stamps[members].tolist(), angles[members].tolist(), member_rates)
+            restarts = np.zeros(members.size, dtype=bool)
+            restarts[update.restarts] = True
             latest = np.maximum.accumulate(np.where(restarts, np.arange(restarts.size), -1))
             previous = self._filter_start_ns[side]
             filter_start = np.where(latest >= 0, stamps[members][latest], 0 if previous is None else previous)
             warming |= ((latest < 0) & (previous is None)) | (pair_ns - filter_start < self.config.warmup_ns)
-            if restarts.any():
-                self._filter_start_ns[side] = int(stamps[members][latest[-1]])
-                self.counters.filter_restarts += int(restarts.sum())
-            blocks.append(propagate(states, pair_ns - lasts))
+            if update.restarts:
+                self._filter_start_ns[side] = int(stamps[members][update.restarts[-1]])
+                self.counters.filter_restarts += len(update.restarts)
+            blocks.append(propagate(update.states, pair_ns - update.last_stamps_ns))
         self._newest_pair_ns = int(pair_ns[-1])
         fixed = [np.broadcast_to(row, (pair_ns.size, 2)) for row in self._fixed_offset]
         theta, rate, accel = (np.stack((blocks[0][:, k], blocks[1][:, k]), axis=1) for k in range(3))

@@ -152,7 +152,7 @@ def estimate_bag(
     summary = EstimateSummary()
     pipeline = EstimatorPipeline(config)
     report = progress or (lambda phase, done, total: None)
-    with BagReader(in_bag) as reader, BagWriter(out_bag, overwrite=overwrite) as writer:
+    with BagReader(in_bag) as reader, BagWriter(out_bag, overwrite=overwrite, background=True) as writer:
         output = OutputWriter(writer, reader, config, summary)
         decoder = InputDecoder(config.input_mode, config.geometry.arm_radius_m, reader.info.path)
         total = tactile_total(reader, config.input_mode)

@@ -333,66 +333,47 @@ class McapFile:
             and not (ref.channel_ids and not wanted[sorted(ref.channel_ids)].any())
         ]
         tables = RecordTables(self.index.schemas, self.index.channels)
-        group: list[tuple[int, ChunkIndex]] = []
-        group_end = -1
+        held: list[tuple[bytes, tuple[np.ndarray, ...]]] = []  # chunks read, messages not yet given out
         for number, ref in [*refs, (-1, None)]:  # type: ignore[list-item]
-            if ref is not None and (not group or ref.message_start_time <= group_end):
-                group.append((number, ref))
-                group_end = max(group_end, ref.message_end_time)
-                continue
-            if group:
-                merged = self._group_table(group, tables, lookup, wanted, start, end)
-                if merged[1][0].size:
-                    yield merged
-            group, group_end = [(number, ref)], (ref.message_end_time if ref is not None else -1)
+            # No message of this chunk or a later one is older than its start: what is older goes out.
+            before = None if ref is None else ref.message_start_time
+            if held:
+                out, held = _merge_before(held, before)
+                if out is not None:
+                    yield out
+            if ref is not None:
+                held.append(self._chunk_table(number, ref, tables, lookup, wanted, start, end))
 
-    def _group_table(
+    def _chunk_table(
         self,
-        group: list[tuple[int, ChunkIndex]],
+        number: int,
+        ref: ChunkIndex,
         tables: RecordTables,
         lookup: np.ndarray,
         wanted: np.ndarray,
         start: int | None,
         end: int | None,
     ) -> tuple[bytes, tuple[np.ndarray, ...]]:
-        """One group of chunks that overlap in time: its messages merged as the heap of :meth:`_indexed` would."""
-        buffers, parts, base = [], [], 0
-        for number, ref in group:
-            size = ref.chunk_length - RECORD_HEADER.size
-            body = self._read(ref.chunk_start_offset + RECORD_HEADER.size, size)
-            if len(body) != size:
-                raise DamageError(f"file is shorter than its chunk index says ({self.size} bytes)")
-            data, positions = tables.chunk_positions(body, whole=True)
-            channel, log_time, publish_time, offset, length = chunk_table(data, positions)
-            known = np.isin(channel, np.fromiter(tables.channels, np.int64, len(tables.channels)))
-            if not known.all():
-                raise DamageError(f"message refers to unknown channel id {int(channel[~known][0])}")
-            if log_time.size and (log_time.min() < ref.message_start_time or log_time.max() > ref.message_end_time):
-                raise DamageError("chunk holds messages outside the time range its index gives")
-            keep = wanted[channel]
-            if start is not None:
-                keep &= log_time >= start
-            if end is not None:
-                keep &= log_time <= end
-            place = np.arange(channel.size)
-            parts.append(
-                (
-                    log_time[keep],
-                    np.full(int(keep.sum()), number),
-                    place[keep],
-                    lookup[channel[keep]],
-                    publish_time[keep],
-                    offset[keep] + base,
-                    length[keep],
-                )
-            )
-            buffers.append(data)
-            base += len(data)
-        columns = [np.concatenate(column) for column in zip(*parts, strict=True)]
-        log_time, number, place, topic, publish_time, offset, length = columns
-        order = np.lexsort((place, number, log_time))
-        buffer = buffers[0] if len(buffers) == 1 else b"".join(buffers)
-        return buffer, (topic[order], log_time[order], publish_time[order], offset[order], length[order])
+        """One chunk's wanted messages: (data, (log time, chunk number, place, topic, publish, offset, size))."""
+        size = ref.chunk_length - RECORD_HEADER.size
+        body = self._read(ref.chunk_start_offset + RECORD_HEADER.size, size)
+        if len(body) != size:
+            raise DamageError(f"file is shorter than its chunk index says ({self.size} bytes)")
+        data, positions = tables.chunk_positions(body, whole=True)
+        channel, log_time, publish_time, offset, length = chunk_table(data, positions)
+        known = np.isin(channel, np.fromiter(tables.channels, np.int64, len(tables.channels)))
+        if not known.all():
+            raise DamageError(f"message refers to unknown channel id {int(channel[~known][0])}")
+        if log_time.size and (log_time.min() < ref.message_start_time or log_time.max() > ref.message_end_time):
+            raise DamageError("chunk holds messages outside the time range its index gives")
+        keep = wanted[channel]
+        if start is not None:
+            keep &= log_time >= start
+        if end is not None:
+            keep &= log_time <= end
+        place = np.flatnonzero(keep)
+        table = (log_time[keep], np.full(place.size, number), place, lookup[channel[keep]])
+        return data, (*table, publish_time[keep], offset[keep], length[keep])
 
     def _scan(self, on_channel: Callable[[Channel], None] | None = None) -> Iterator[Message]:
         """Messages in file order (sorted within chunks), reading records from the start.
@@ -447,3 +428,25 @@ class McapFile:
         except DamageError:
             return
         yield from msgs
+
+
+def _merge_before(
+    held: list[tuple[bytes, tuple[np.ndarray, ...]]], before: int | None
+) -> tuple[tuple[bytes, tuple[np.ndarray, ...]] | None, list[tuple[bytes, tuple[np.ndarray, ...]]]]:
+    """The held messages older than ``before`` (None: all), in the index heap's order (log time, chunk,
+    place), as one table on one buffer; and what stays held."""
+    buffers, parts, rest, base = [], [], [], 0
+    for data, table in held:
+        out = table[0] < before if before is not None else np.ones(table[0].size, dtype=bool)
+        if out.any():
+            buffers.append(data)
+            parts.append((*tuple(column[out] for column in table[:5]), table[5][out] + base, table[6][out]))
+            base += len(data)
+        if not out.all():
+            rest.append((data, tuple(column[~out] for column in table)))
+    if not parts:
+        return None, rest
+    log_time, number, place, topic, publish_time, offset, length = (np.concatenate(c) for c in zip(*parts, strict=True))
+    order = np.lexsort((place, number, log_time))
+    buffer = buffers[0] if len(buffers) == 1 else b"".join(buffers)
+    return (buffer, (topic[order], log_time[order], publish_time[order], offset[order], length[order])), rest

@@ -8,14 +8,20 @@ payload sizes whose record headers are made with numpy and whose bytes are laid 
 structured array, instead of one ``Message`` object and one ``struct`` call per field per message
 (about 8 us a message in mcap's writer, a minute of 1 kHz estimator outputs in about a second).
 
+With ``background=True`` a finished chunk is compressed and written by a thread of its own (zstd and
+lz4 release the GIL), while the caller builds the next one: the same bytes, in the same order, and
+the compression off the critical path on a machine with a free core. At most two finished chunks
+wait for it. Every finished chunk is flushed to the operating system once written.
+
 The records other than Message, MessageIndex and Chunk are mcap's own (:mod:`mcap.records`).
 """
 
 from __future__ import annotations
 
+import concurrent.futures
 import struct
 import zlib
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import BinaryIO
 
 import numpy as np
@@ -66,12 +72,17 @@ class McapWriter:
         stream: where to write (not closed by :meth:`finish`).
         chunk_size: a chunk is finished once its uncompressed records exceed this many bytes.
         compression: ``"zstd"``, ``"lz4"`` or ``""`` (none).
+        background: compress and write finished chunks in a thread of their own.
     """
 
-    def __init__(self, stream: BinaryIO, chunk_size: int = 1024 * 1024, compression: str = "zstd") -> None:
+    def __init__(
+        self, stream: BinaryIO, chunk_size: int = 1024 * 1024, compression: str = "zstd", background: bool = False
+    ) -> None:
         if compression not in ("zstd", "lz4", ""):
             raise ValueError(f"unknown compression {compression!r}")
         self._stream = stream
+        self._thread = concurrent.futures.ThreadPoolExecutor(1, "mcap-writer") if background else None
+        self._pending: list[concurrent.futures.Future[None]] = []
         self._chunk_size = chunk_size
         self._compression = compression
         self._schemas: dict[int, Schema] = {}
@@ -99,7 +110,7 @@ class McapWriter:
         """Magic and Header record."""
         builder = RecordBuilder()
         Header(profile, library).write(builder)
-        self._stream.write(MAGIC + builder.end())
+        self._do(self._stream.write, MAGIC + builder.end())
 
     def register_schema(self, name: str, encoding: str, data: bytes) -> int:
         """A new schema, written into the chunk in progress; returns its id (1, 2, ...)."""
@@ -238,9 +249,31 @@ class McapWriter:
         builder = RecordBuilder()
         Metadata(name=name, metadata=data).write(builder)
         record = builder.end()
-        self._metadata_indexes.append(MetadataIndex(offset=self._stream.tell(), length=len(record), name=name))
         self._metadata_count += 1
-        self._stream.write(record)
+
+        def write() -> None:
+            self._metadata_indexes.append(MetadataIndex(offset=self._stream.tell(), length=len(record), name=name))
+            self._stream.write(record)
+
+        self._do(write)
+
+    def _do(self, task: Callable[..., object], *args: object) -> None:
+        """Run a write now, or queue it for the writer thread (in order; at most two waiting)."""
+        if self._thread is None:
+            task(*args)
+            return
+        done = [f for f in self._pending if f.done()]
+        for future in done:
+            future.result()  # a failed write (a full disk) is raised here, at the caller's next call
+        self._pending = [f for f in self._pending if not f.done()]
+        while len(self._pending) >= 2:
+            self._pending.pop(0).result()
+        self._pending.append(self._thread.submit(task, *args))
+
+    def _drain(self) -> None:
+        for future in self._pending:
+            future.result()
+        self._pending = []
 
     # -- chunks ------------------------------------------------------------------------------
 
@@ -253,14 +286,18 @@ class McapWriter:
         if not self._chunk_messages:
             return
         self._chunk_count += 1
-        data = b"".join(self._parts)
+        chunk = (b"".join(self._parts), self._chunk_start, self._chunk_end, self._indexes)
+        self._reset_chunk()
+        self._do(self._write_chunk, *chunk)
+
+    def _write_chunk(self, data: bytes, chunk_start_time: int, chunk_end_time: int, indexes: dict) -> None:
         compressed = _compress(self._compression, data)
         name = self._compression.encode()
         head = _CHUNK_HEAD.pack(
             Opcode.CHUNK,
             8 + 8 + 8 + 4 + 4 + len(name) + 8 + len(compressed),
-            self._chunk_start,
-            self._chunk_end,
+            chunk_start_time,
+            chunk_end_time,
             len(data),
             zlib.crc32(data),
         )
@@ -271,7 +308,7 @@ class McapWriter:
         offsets: dict[int, int] = {}
         pieces = []
         position = index_start
-        for channel_id, entries in self._indexes.items():
+        for channel_id, entries in indexes.items():
             table = np.concatenate([np.asarray(e, dtype=np.uint64).reshape(-1, 2) for e in entries]).astype("<u8")
             body = table.tobytes()
             piece = _INDEX_HEAD.pack(Opcode.MESSAGE_INDEX, 2 + 4 + len(body), channel_id, len(body)) + body
@@ -281,8 +318,8 @@ class McapWriter:
         self._stream.write(b"".join(pieces))
         self._chunk_indexes.append(
             ChunkIndex(
-                message_start_time=self._chunk_start,
-                message_end_time=self._chunk_end,
+                message_start_time=chunk_start_time,
+                message_end_time=chunk_end_time,
                 chunk_start_offset=chunk_start,
                 chunk_length=len(record),
                 message_index_offsets=offsets,
@@ -292,13 +329,16 @@ class McapWriter:
                 uncompressed_size=len(data),
             )
         )
-        self._reset_chunk()
+        self._stream.flush()  # every finished chunk reaches the operating system at once
 
     # -- the end -----------------------------------------------------------------------------
 
     def finish(self) -> None:
         """The last chunk, DataEnd, the summary and the footer (the stream is left open)."""
         self._finish_chunk()
+        self._drain()
+        if self._thread is not None:
+            self._thread.shutdown()
         builder = RecordBuilder()
         DataEnd(0).write(builder)
         self._stream.write(builder.end())

@@ -332,12 +332,24 @@ def records(data: bytes, whole: bool) -> Iterator[tuple[int, bytes]]:
 
 def message_positions(data: bytes, whole: bool, on_record: Callable[[int, bytes], object]) -> list[int]:
     """Offsets of the Message records in uncompressed chunk data, in file order; the other records
-    go to ``on_record(opcode, body)``. Stops at a cut if not ``whole`` (as :func:`records`)."""
+    go to ``on_record(opcode, body)``. Stops at a cut if not ``whole`` (as :func:`records`).
+
+    Records are walked one by one, except where message records repeat a short pattern of lengths
+    (a recorder's few channels, each of fixed size): there the pattern is extended to the end of the
+    chunk and every predicted record header is checked with numpy; the walk goes on from the first
+    one that does not hold.
+    """
     positions: list[int] = []
     unpack, head = RECORD_HEADER.unpack_from, RECORD_HEADER.size
     pos, size = 0, len(data)
     message = Opcode.MESSAGE
+    lengths: list[int] = []  # of the message records since the last other record
     while pos < size:
+        if len(lengths) >= _PATTERN_AFTER:
+            pos = _extend_pattern(data, pos, lengths, positions)
+            lengths = []
+            if pos >= size:
+                break
         if size - pos < head:
             if whole:
                 raise DamageError("chunk ends inside a record header")
@@ -350,10 +362,47 @@ def message_positions(data: bytes, whole: bool, on_record: Callable[[int, bytes]
             break
         if opcode == message:
             positions.append(pos)
+            lengths.append(length)
         else:
             on_record(opcode, data[pos + head : end])
+            lengths = []
         pos = end
     return positions
+
+
+_PATTERN_AFTER = 32  # message records walked before a repeating pattern is tried
+
+
+def _extend_pattern(data: bytes, pos: int, lengths: list[int], positions: list[int]) -> int:
+    """If the last records' lengths repeat with a period of 1-4, take the records that continue the
+    pattern from ``pos`` (each header checked); returns where the walk goes on."""
+    import numpy as np
+
+    for period in (1, 2, 3, 4):
+        pattern = lengths[-period:]
+        if lengths[-4 * period :] != pattern * 4:
+            continue
+        sizes = np.array([RECORD_HEADER.size + n for n in pattern], dtype=np.int64)
+        span = int(sizes.sum())
+        rounds = (len(data) - pos) // span + 1
+        starts = pos + np.concatenate(([0], np.cumsum(sizes)[:-1]))
+        predicted = (starts[None, :] + span * np.arange(rounds)[:, None]).ravel()
+        expected = np.tile(np.array(pattern, dtype=np.int64), rounds)
+        fits = predicted + sizes[np.arange(predicted.size) % period] <= len(data)
+        predicted, expected = predicted[fits], expected[fits]
+        if predicted.size == 0:
+            return pos
+        buf = np.frombuffer(data, dtype=np.uint8)
+        opcodes = buf[predicted]
+        found = buf[predicted[:, None] + np.arange(1, 9)].view("<u8")[:, 0]
+        good = (opcodes == Opcode.MESSAGE) & (found == expected.astype(np.uint64))
+        taken = predicted.size if good.all() else int(np.argmin(good))
+        positions.extend(predicted[:taken].tolist())
+        if taken == 0:
+            return pos
+        last = int(predicted[taken - 1])
+        return last + RECORD_HEADER.size + int(expected[taken - 1])
+    return pos
 
 
 class RecordTables:

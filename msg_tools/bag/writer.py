@@ -75,6 +75,8 @@ class BagWriter(contextlib.AbstractContextManager):
         chunk_size: uncompressed bytes per chunk; at most this much is lost if the process dies.
         compression: ``"zstd"``, ``"lz4"``, ``"none"``, or ``None`` for the best available.
         ros_distro: written to metadata; default ``$ROS_DISTRO`` or ``"jazzy"``.
+        background: compress and write finished chunks in a thread of their own (faster with a
+            free core; a process that dies may then lose the chunk being compressed too).
 
     Raises:
         BagExistsError: ``path`` exists and may not or cannot be replaced.
@@ -89,6 +91,7 @@ class BagWriter(contextlib.AbstractContextManager):
         chunk_size: int = 1024 * 1024,
         compression: str | None = None,
         ros_distro: str | None = None,
+        background: bool = False,
     ) -> None:
         if storage != "mcap":
             raise BagError(f"storage {storage!r} is not supported (only 'mcap')")
@@ -105,9 +108,8 @@ class BagWriter(contextlib.AbstractContextManager):
         self._closed = False
         self._file = open(self.path / self.file_name, "wb")  # noqa: SIM115 - closed by close()
         kind = best_compression() if compression is None else _COMPRESSION[compression]
-        self._mcap = McapWriter(self._file, chunk_size=chunk_size, compression=_CHUNK_COMPRESSION[kind])
+        self._mcap = McapWriter(self._file, chunk_size, _CHUNK_COMPRESSION[kind], background)
         self._mcap.start(profile="ros2", library="msg_tools (mcap python)")
-        self._flushed = self._file.tell()
 
     def _prepare_directory(self, overwrite: bool) -> None:
         path = self.path
@@ -161,7 +163,6 @@ class BagWriter(contextlib.AbstractContextManager):
             topic=name, message_encoding="cdr", schema_id=schema_id, metadata=metadata
         )
         self._topics[name] = _WriterTopic(channel_id, type_, offered_qos_profiles)
-        self._flush_chunks()
 
     def write(self, topic: str, data: Any, log_time_ns: int, publish_time_ns: int | None = None) -> None:
         """Write ``data`` (serialised ``bytes`` or an rclpy message) on ``topic``.
@@ -196,7 +197,6 @@ class BagWriter(contextlib.AbstractContextManager):
         entry.count += 1
         self._start = log_time if self._start is None else min(self._start, log_time)
         self._end = log_time if self._end is None else max(self._end, log_time)
-        self._flush_chunks()
 
     def write_rows(
         self,
@@ -239,14 +239,6 @@ class BagWriter(contextlib.AbstractContextManager):
         first, last = int(log.min()), int(log.max())
         self._start = first if self._start is None else min(self._start, first)
         self._end = last if self._end is None else max(self._end, last)
-        self._flush_chunks()
-
-    def _flush_chunks(self) -> None:
-        """Hand every finished chunk to the OS at once (crash recovery)."""
-        position = self._file.tell()
-        if position != self._flushed:
-            self._file.flush()
-            self._flushed = position
 
     # -- closing ---------------------------------------------------------------------------
 

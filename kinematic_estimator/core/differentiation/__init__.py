@@ -43,6 +43,7 @@ from kinematic_estimator.core.differentiation.online import (
     OUTLIER_FLOOR_RAD,
     OUTLIER_RESTART,
     AngleFilter,
+    BatchUpdate,
     UpdateStatus,
 )
 from kinematic_estimator.core.differentiation.smoother import smooth_blocks, smooth_rts
@@ -52,6 +53,7 @@ __all__ = [
     "OUTLIER_FLOOR_RAD",
     "OUTLIER_RESTART",
     "AngleFilter",
+    "BatchUpdate",
     "FilterConfig",
     "UpdateStatus",
     "estimate_noise_std",

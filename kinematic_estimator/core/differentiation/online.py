@@ -15,8 +15,10 @@ from __future__ import annotations
 import enum
 import math
 import operator
+from array import array
 from collections import deque
 from collections.abc import Sequence
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -47,6 +49,7 @@ __all__ = [
     "OUTLIER_FLOOR_RAD",
     "OUTLIER_RESTART",
     "AngleFilter",
+    "BatchUpdate",
     "UpdateStatus",
 ]
 
@@ -82,6 +85,15 @@ OUTLIER_RESTART = 5
 #: An outlier is also at least this far (rad) from the prediction, so that a sensor noisier than
 #: configured (noise_rad too small) is not taken for a stream of outliers.
 OUTLIER_FLOOR_RAD = 0.2
+
+
+class BatchUpdate(NamedTuple):
+    """What :meth:`AngleFilter.update_batch` did with N samples."""
+
+    statuses: list[UpdateStatus]
+    states: NDArray[np.float64]  # (N, n): the full state after each sample
+    last_stamps_ns: NDArray[np.int64]  # (N,): the last accepted stamp after each sample, -1 before any
+    restarts: list[int]  # indices of the samples that (re)initialised the filter
 
 
 class AngleFilter:
@@ -185,7 +197,7 @@ class AngleFilter:
         stamps_ns: Sequence[int],
         angles_rad: Sequence[float],
         rates_rad_s: Sequence[float | None] | None = None,
-    ) -> tuple[list[UpdateStatus], NDArray[np.float64], NDArray[np.int64]]:
+    ) -> BatchUpdate:
         """:meth:`update` for many samples: the same statuses, states and counters, bit for bit.
 
         Once the covariance has reached its exact floating-point fixed point (regular sampling, no
@@ -195,12 +207,14 @@ class AngleFilter:
 
         Returns:
             Per sample: its status, the full state after it (N, n) (NaN before any accepted
-            sample), and the stamp of the last accepted sample after it (N,) (-1: none yet).
+            sample), the stamp of the last accepted sample after it (N,) (-1: none yet); and the
+            indices of the samples that (re)initialised the filter.
         """
         count = len(stamps_ns)
         statuses: list[UpdateStatus] = []
-        states: list[float] = []
-        lasts: list[int] = []
+        states = array("d")
+        lasts = array("q")
+        restarts: list[int] = []
         run = STEADY_RUN[self._n]
         nothing = (math.nan,) * self._n
         i = 0
@@ -209,6 +223,8 @@ class AngleFilter:
             rate = None if rates_rad_s is None else rates_rad_s[i]
             status = self.update(stamps_ns[i], angles_rad[i], rate)
             statuses.append(status)
+            if status is UpdateStatus.REINITIALISED:
+                restarts.append(i)
             states.extend(self._x or nothing)
             lasts.append(-1 if self._last is None else self._last)
             i += 1
@@ -226,7 +242,12 @@ class AngleFilter:
                 statuses.extend([UpdateStatus.ACCEPTED] * taken)
                 lasts.extend(stamps_ns[i:stop])
                 i = stop
-        return statuses, np.array(states).reshape(count, self._n), np.array(lasts, dtype=np.int64)
+        return BatchUpdate(
+            statuses,
+            np.frombuffer(states, dtype=np.float64).reshape(count, self._n),
+            np.frombuffer(lasts, dtype=np.int64),
+            restarts,
+        )
 
     def _steady_gains(self, dt_ns: int, with_rate: bool) -> SteadyGains | None:
         """The fixed point's gains, if the last step (interval ``dt_ns``) left the covariance unchanged

@@ -14,7 +14,7 @@ the loop, and :meth:`AngleFilter.update` takes it.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import MutableSequence, Sequence
 from typing import NamedTuple
 
 __all__ = ["STEADY_RUN", "SteadyGains"]
@@ -46,7 +46,7 @@ def _run4(
     angles: Sequence[float],
     rates: Sequence[float | None] | None,
     start: int,
-    states: list[float],
+    states: MutableSequence[float],
 ) -> tuple[int, tuple[float, ...]]:
     """Steady updates (n = 4) from ``start``; appends each state to ``states``; returns (stop, x)."""
     dt, (c1, c2, c3), (p00, p01, p02, p03) = gains.dt_ns, gains.taylor, gains.angle_column
@@ -94,7 +94,7 @@ def _run3(
     angles: Sequence[float],
     rates: Sequence[float | None] | None,
     start: int,
-    states: list[float],
+    states: MutableSequence[float],
 ) -> tuple[int, tuple[float, ...]]:
     """Steady updates (n = 3) from ``start``; appends each state to ``states``; returns (stop, x)."""
     dt, (c1, c2), (p00, p01, p02) = gains.dt_ns, gains.taylor, gains.angle_column
