@@ -24,7 +24,7 @@ from kinematic_estimator.core.samples import propagate
 SAMPLES = 6000  # enough for the covariance to reach its fixed point (about 1300 samples at 1 kHz)
 
 
-def _stream(seed: int, *, jitter_ns=0, gaps=False, bad=False, dt_ns=1_000_000, rate=False, jump=False):
+def _stream(seed: int, *, jitter_ns=0, gaps=False, bad=False, dt_ns=1_000_000, rate=False, jump=False, wrap=False):
     """Interleaved right/left messages in stamp order: (sides, stamps, angles, rates, has_rate)."""
     rng = np.random.default_rng(seed)
     k = np.arange(SAMPLES)
@@ -38,6 +38,9 @@ def _stream(seed: int, *, jitter_ns=0, gaps=False, bad=False, dt_ns=1_000_000, r
     t = k * dt_ns * 1e-9
     theta = np.stack((2.0 + 0.3 * np.sin(2.0 * t), 1.1 + 0.2 * np.cos(1.5 * t)), axis=1)
     theta = theta + rng.normal(0.0, 1e-3, theta.shape)
+    if wrap:  # a sensor that reports (-pi, pi] while the contact rolls through pi
+        theta = theta + np.array([1.0, 2.1])
+        theta = theta - 2 * np.pi * np.ceil((theta - np.pi) / (2 * np.pi))
     order = np.argsort(stamps, axis=1, kind="stable")
     rows = np.arange(SAMPLES)[:, None]
     sides = order.ravel()
@@ -65,6 +68,7 @@ CASES = {
     "bad input": {"bad": True, "rate": True},
     "100 Hz": {"dt_ns": 10_000_000},
     "time jump": {"jump": True},
+    "wrapping at pi": {"wrap": True},
     "everything": {"bad": True, "gaps": True, "jitter_ns": 100_000, "jump": True},
 }
 
@@ -108,8 +112,8 @@ def _count_steady(monkeypatch: pytest.MonkeyPatch) -> list[int]:
     loops = dict(online.STEADY_RUN)
 
     def counting(order: int):
-        def run(gains, x, last, stamps, angles, rates, start, states):
-            stop, x = loops[order](gains, x, last, stamps, angles, rates, start, states)
+        def run(gains, x, angles, rates, start, stop, states):
+            stop, x = loops[order](gains, x, angles, rates, start, stop, states)
             taken[0] += stop - start
             return stop, x
 
@@ -196,5 +200,9 @@ def test_add_angles_is_add_angle_bit_for_bit(case: str, monkeypatch: pytest.Monk
     reference = one.solve(samples)
     for name in vars(solved):
         np.testing.assert_array_equal(getattr(solved, name), np.array([getattr(e.solution, name) for e in reference]))
-    assert batch.counters.flagged == one.counters.flagged and batch.sliding_reference is not None
+    assert batch.counters.flagged == one.counters.flagged
+    references = [p.sliding_reference for p in (batch, one)]
+    assert (references[0] is None) == (references[1] is None)
+    if references[0] is not None:
+        np.testing.assert_array_equal(np.concatenate(references[0]), np.concatenate(references[1]))
     assert runs[0] > stamps.size * (0.9 if case in ("regular", "jitter", "100 Hz") else 0.5)  # mostly fast

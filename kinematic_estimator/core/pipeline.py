@@ -271,7 +271,7 @@ class EstimatorPipeline:
             member_rates = None
             if use_rate and has_rate[members].any():  # type: ignore[index]
                 member_rates = [float(r) if h else None for r, h in zip(rates[members], has_rate[members], strict=True)]  # type: ignore[index]
-            update = self._filters[side].update_batch(stamps[members].tolist(), angles[members].tolist(), member_rates)
+            update = self._filters[side].update_batch(stamps[members], angles[members], member_rates)
             restarts = np.zeros(members.size, dtype=bool)
             restarts[update.restarts] = True
             latest = np.maximum.accumulate(np.where(restarts, np.arange(restarts.size), -1))

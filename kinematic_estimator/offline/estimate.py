@@ -37,9 +37,20 @@ from kinematic_estimator.offline.input_decoder import OFFSET, DecodedInputs, Inp
 from msg_tools.bag import BagReader, BagWriter, MessageBatch
 from msg_tools.cdr_columns import gather_rows
 
-__all__ = ["EstimateSummary", "OutputWriter", "Progress", "estimate_bag", "tactile_total", "terminal_progress"]
+__all__ = [
+    "ZSTD_LEVEL",
+    "EstimateSummary",
+    "OutputWriter",
+    "Progress",
+    "estimate_bag",
+    "tactile_total",
+    "terminal_progress",
+]
 
 _GROUND_TRUTH_PREFIX = absolute(GROUND_TRUTH_NAMESPACE) + "/"
+#: zstd level of the output bags: level 1 makes them as small as the default 3 (their doubles hardly
+#: compress either way), 40 % faster; the chunks are compressed by a thread of their own.
+ZSTD_LEVEL = 1
 _UNUSABLE = int(Validity.unusable())
 
 Progress = Callable[[str, int, int], None]
@@ -152,7 +163,8 @@ def estimate_bag(
     summary = EstimateSummary()
     pipeline = EstimatorPipeline(config)
     report = progress or (lambda phase, done, total: None)
-    with BagReader(in_bag) as reader, BagWriter(out_bag, overwrite=overwrite, background=True) as writer:
+    writing = {"overwrite": overwrite, "background": True, "zstd_level": ZSTD_LEVEL}
+    with BagReader(in_bag) as reader, BagWriter(out_bag, **writing) as writer:
         output = OutputWriter(writer, reader, config, summary)
         decoder = InputDecoder(config.input_mode, config.geometry.arm_radius_m, reader.info.path)
         total = tactile_total(reader, config.input_mode)

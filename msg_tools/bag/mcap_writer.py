@@ -53,11 +53,11 @@ _INDEX_HEAD = struct.Struct("<BQHI")  # opcode, length, channel id, records leng
 _FOOTER_CRC_HEAD = struct.Struct("<BQQQ")
 
 
-def _compress(compression: str, data: bytes) -> bytes:
+def _compress(compression: str, data: bytes, level: int | None = None) -> bytes:
     if compression == "zstd":
         import zstandard
 
-        return zstandard.compress(data)
+        return zstandard.compress(data) if level is None else zstandard.ZstdCompressor(level=level).compress(data)
     if compression == "lz4":
         import lz4.frame
 
@@ -73,14 +73,21 @@ class McapWriter:
         chunk_size: a chunk is finished once its uncompressed records exceed this many bytes.
         compression: ``"zstd"``, ``"lz4"`` or ``""`` (none).
         background: compress and write finished chunks in a thread of their own.
+        level: the zstd level (None: zstandard's default, 3, as mcap writes).
     """
 
     def __init__(
-        self, stream: BinaryIO, chunk_size: int = 1024 * 1024, compression: str = "zstd", background: bool = False
+        self,
+        stream: BinaryIO,
+        chunk_size: int = 1024 * 1024,
+        compression: str = "zstd",
+        background: bool = False,
+        level: int | None = None,
     ) -> None:
         if compression not in ("zstd", "lz4", ""):
             raise ValueError(f"unknown compression {compression!r}")
         self._stream = stream
+        self._level = level
         self._thread = concurrent.futures.ThreadPoolExecutor(1, "mcap-writer") if background else None
         self._pending: list[concurrent.futures.Future[None]] = []
         self._chunk_size = chunk_size
@@ -291,7 +298,7 @@ class McapWriter:
         self._do(self._write_chunk, *chunk)
 
     def _write_chunk(self, data: bytes, chunk_start_time: int, chunk_end_time: int, indexes: dict) -> None:
-        compressed = _compress(self._compression, data)
+        compressed = _compress(self._compression, data, self._level)
         name = self._compression.encode()
         head = _CHUNK_HEAD.pack(
             Opcode.CHUNK,

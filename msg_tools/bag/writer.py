@@ -77,6 +77,8 @@ class BagWriter(contextlib.AbstractContextManager):
         ros_distro: written to metadata; default ``$ROS_DISTRO`` or ``"jazzy"``.
         background: compress and write finished chunks in a thread of their own (faster with a
             free core; a process that dies may then lose the chunk being compressed too).
+        zstd_level: zstd's compression level (None: its default, 3; 1 compresses numeric
+            messages about as well, 40 % faster).
 
     Raises:
         BagExistsError: ``path`` exists and may not or cannot be replaced.
@@ -92,6 +94,7 @@ class BagWriter(contextlib.AbstractContextManager):
         compression: str | None = None,
         ros_distro: str | None = None,
         background: bool = False,
+        zstd_level: int | None = None,
     ) -> None:
         if storage != "mcap":
             raise BagError(f"storage {storage!r} is not supported (only 'mcap')")
@@ -108,7 +111,7 @@ class BagWriter(contextlib.AbstractContextManager):
         self._closed = False
         self._file = open(self.path / self.file_name, "wb")  # noqa: SIM115 - closed by close()
         kind = best_compression() if compression is None else _COMPRESSION[compression]
-        self._mcap = McapWriter(self._file, chunk_size, _CHUNK_COMPRESSION[kind], background)
+        self._mcap = McapWriter(self._file, chunk_size, _CHUNK_COMPRESSION[kind], background, zstd_level)
         self._mcap.start(profile="ros2", library="msg_tools (mcap python)")
 
     def _prepare_directory(self, overwrite: bool) -> None:

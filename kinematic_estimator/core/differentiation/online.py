@@ -87,6 +87,19 @@ OUTLIER_RESTART = 5
 OUTLIER_FLOOR_RAD = 0.2
 
 
+def _sample_checks(
+    stamps: NDArray[np.int64], angles: list[float], rates: list[float] | None, has_rate: list[bool] | None
+) -> tuple[NDArray[np.int64], NDArray[np.bool_], NDArray[np.bool_]]:
+    """Per sample: the interval since the previous one (0 for the first), whether its values are
+    finite, whether it has a rate."""
+    interval = np.diff(stamps, prepend=stamps[:1])
+    finite = np.isfinite(np.asarray(angles))
+    rated = np.zeros(stamps.size, dtype=bool) if has_rate is None else np.asarray(has_rate, dtype=bool)
+    if rates is not None:
+        finite &= np.isfinite(np.asarray(rates)) | ~rated
+    return interval, finite, rated
+
+
 class BatchUpdate(NamedTuple):
     """What :meth:`AngleFilter.update_batch` did with N samples."""
 
@@ -194,53 +207,64 @@ class AngleFilter:
 
     def update_batch(
         self,
-        stamps_ns: Sequence[int],
-        angles_rad: Sequence[float],
+        stamps_ns: Sequence[int] | NDArray[np.int64],
+        angles_rad: Sequence[float] | NDArray[np.float64],
         rates_rad_s: Sequence[float | None] | None = None,
     ) -> BatchUpdate:
         """:meth:`update` for many samples: the same statuses, states and counters, bit for bit.
 
         Once the covariance has reached its exact floating-point fixed point (regular sampling, no
-        lag window, no online noise estimate), samples at the same interval run through the
-        steady loop of :mod:`.steady`, which does the kernels' float operations without the
-        covariance; every other sample goes through :meth:`update`.
+        lag window, no online noise estimate), the samples that follow at the same interval, finite
+        and with a rate as the last one had, run through the steady loop of :mod:`.steady`, which
+        does the kernels' float operations without the covariance; every other sample goes
+        through :meth:`update`.
 
         Returns:
             Per sample: its status, the full state after it (N, n) (NaN before any accepted
             sample), the stamp of the last accepted sample after it (N,) (-1: none yet); and the
             indices of the samples that (re)initialised the filter.
         """
-        count = len(stamps_ns)
+        stamp_array = np.asarray(stamps_ns, dtype=np.int64)
+        stamps, angles = stamp_array.tolist(), np.asarray(angles_rad, dtype=np.float64).tolist()
+        count = len(stamps)
+        has_rate = None if rates_rad_s is None else [r is not None for r in rates_rad_s]
+        rates = None if rates_rad_s is None else [math.nan if r is None else float(r) for r in rates_rad_s]
         statuses: list[UpdateStatus] = []
         states = array("d")
         lasts = array("q")
         restarts: list[int] = []
         run = STEADY_RUN[self._n]
         nothing = (math.nan,) * self._n
+        checks = None  # per sample: (interval, finite, has a rate), computed once if a steady run starts
         i = 0
         while i < count:
             p_before, last_before = self._p, self._last
-            rate = None if rates_rad_s is None else rates_rad_s[i]
-            status = self.update(stamps_ns[i], angles_rad[i], rate)
+            rate = None if rates is None or not has_rate[i] else rates[i]  # type: ignore[index]
+            status = self.update(stamps[i], angles[i], rate)
             statuses.append(status)
             if status is UpdateStatus.REINITIALISED:
                 restarts.append(i)
             states.extend(self._x or nothing)
             lasts.append(-1 if self._last is None else self._last)
             i += 1
-            if status is not UpdateStatus.ACCEPTED or self._p != p_before:
+            if status is not UpdateStatus.ACCEPTED or self._p != p_before or i == count:
                 continue
-            gains = self._steady_gains(stamps_ns[i - 1] - last_before, rate is not None)  # type: ignore[operator]
+            gains = self._steady_gains(stamps[i - 1] - last_before, rate is not None)  # type: ignore[operator]
             if gains is None:
                 continue
-            stop, x = run(gains, self._x, self._last, stamps_ns, angles_rad, rates_rad_s, i, states)  # type: ignore[arg-type]
+            if checks is None:
+                checks = _sample_checks(stamp_array, angles, rates, has_rate)
+            interval, finite, rated = checks
+            fits = (interval[i:] == gains.dt_ns) & finite[i:] & (rated[i:] == (rate is not None))
+            stop = i + (int(np.argmin(fits)) if not fits.all() else fits.size)
+            stop, x = run(gains, self._x, angles, rates, i, stop, states)
             if stop > i:
                 taken = stop - i
-                self._x, self._last = x, stamps_ns[stop - 1]
+                self._x, self._last = x, stamps[stop - 1]
                 self._counts["accepted"] += taken
                 self._dts.extend([gains.dt_ns] * min(taken, _DT_WINDOW))
                 statuses.extend([UpdateStatus.ACCEPTED] * taken)
-                lasts.extend(stamps_ns[i:stop])
+                lasts.extend(stamps[i:stop])
                 i = stop
         return BatchUpdate(
             statuses,

@@ -7,8 +7,8 @@ each update is the mean recursion alone with constant gains. The loops here do e
 operations the kernels of :mod:`.kernels` do for it, in the same order -- predict, wrap the
 innovation, outlier gate, angle update, rate update -- so their numbers are the per-sample
 filter's, bit for bit, at a fraction of the cost (no covariance, no tuples, no calls). A sample they
-cannot take as such (another interval, a non-finite value, beyond the gate, a missing rate) ends
-the loop, and :meth:`AngleFilter.update` takes it.
+cannot take as such ends the loop, and :meth:`AngleFilter.update` takes it: the caller checks the
+intervals, finiteness and rates of a run beforehand with numpy, the loop itself only the gate.
 """
 
 from __future__ import annotations
@@ -41,98 +41,75 @@ class SteadyGains(NamedTuple):
 def _run4(
     gains: SteadyGains,
     x: tuple[float, ...],
-    last: int,
-    stamps: Sequence[int],
     angles: Sequence[float],
-    rates: Sequence[float | None] | None,
+    rates: Sequence[float] | None,
     start: int,
+    stop: int,
     states: MutableSequence[float],
 ) -> tuple[int, tuple[float, ...]]:
-    """Steady updates (n = 4) from ``start``; appends each state to ``states``; returns (stop, x)."""
-    dt, (c1, c2, c3), (p00, p01, p02, p03) = gains.dt_ns, gains.taylor, gains.angle_column
-    s, gate, tau, pi, ceil, isfinite = gains.angle_variance, gains.gate, math.tau, math.pi, math.ceil, math.isfinite
+    """Steady updates (n = 4) of samples ``start..stop-1``, whose intervals, finiteness and rates the
+    caller has checked; appends each state to ``states``; returns (where it stopped, x)."""
+    (c1, c2, c3), (p00, p01, p02, p03) = gains.taylor, gains.angle_column
+    s, gate, tau, pi, ceil = gains.angle_variance, gains.gate, math.tau, math.pi, math.ceil
     with_rate = gains.rate_column is not None
     m01, m11, m12, m13 = gains.rate_column or (0.0, 0.0, 0.0, 0.0)
     s2 = gains.rate_variance
     x0, x1, x2, x3 = x
-    i, end = start, len(stamps)
     extend = states.extend
-    while i < end:
-        t = stamps[i]
-        if t - last != dt:
-            break
-        angle = angles[i]
-        rate = rates[i] if rates is not None else None
-        if with_rate:
-            if rate is None or not isfinite(rate):
-                break
-        elif rate is not None:
-            break
-        if not isfinite(angle):
-            break
+    near = gate < _NEAR  # non-outliers are within 3 rad of the prediction: wrapping them is a no-op
+    for i in range(start, stop):
         pred0 = x0 + c1 * x1 + c2 * x2 + c3 * x3
-        diff = angle - pred0
-        innovation = diff - tau * ceil((diff - pi) / tau)
+        innovation = angles[i] - pred0
+        if not near:
+            innovation = innovation - tau * ceil((innovation - pi) / tau)
         if innovation * innovation > gate:
-            break
+            return i, (x0, x1, x2, x3)
         w = innovation / s
         x0, x1, x2, x3 = pred0 + p00 * w, x1 + c1 * x2 + c2 * x3 + p01 * w, x2 + c1 * x3 + p02 * w, x3 + p03 * w
         if with_rate:
-            w = (rate - x1) / s2  # type: ignore[operator]
+            w = (rates[i] - x1) / s2  # type: ignore[index]
             x0, x1, x2, x3 = x0 + m01 * w, x1 + m11 * w, x2 + m12 * w, x3 + m13 * w
         extend((x0, x1, x2, x3))
-        last = t
-        i += 1
-    return i, (x0, x1, x2, x3)
+    return stop, (x0, x1, x2, x3)
 
 
 def _run3(
     gains: SteadyGains,
     x: tuple[float, ...],
-    last: int,
-    stamps: Sequence[int],
     angles: Sequence[float],
-    rates: Sequence[float | None] | None,
+    rates: Sequence[float] | None,
     start: int,
+    stop: int,
     states: MutableSequence[float],
 ) -> tuple[int, tuple[float, ...]]:
-    """Steady updates (n = 3) from ``start``; appends each state to ``states``; returns (stop, x)."""
-    dt, (c1, c2), (p00, p01, p02) = gains.dt_ns, gains.taylor, gains.angle_column
-    s, gate, tau, pi, ceil, isfinite = gains.angle_variance, gains.gate, math.tau, math.pi, math.ceil, math.isfinite
+    """Steady updates (n = 3) of samples ``start..stop-1`` (as :func:`_run4`)."""
+    (c1, c2), (p00, p01, p02) = gains.taylor, gains.angle_column
+    s, gate, tau, pi, ceil = gains.angle_variance, gains.gate, math.tau, math.pi, math.ceil
     with_rate = gains.rate_column is not None
     m01, m11, m12 = gains.rate_column or (0.0, 0.0, 0.0)
     s2 = gains.rate_variance
     x0, x1, x2 = x
-    i, end = start, len(stamps)
     extend = states.extend
-    while i < end:
-        t = stamps[i]
-        if t - last != dt:
-            break
-        angle = angles[i]
-        rate = rates[i] if rates is not None else None
-        if with_rate:
-            if rate is None or not isfinite(rate):
-                break
-        elif rate is not None:
-            break
-        if not isfinite(angle):
-            break
+    near = gate < _NEAR
+    for i in range(start, stop):
         pred0 = x0 + c1 * x1 + c2 * x2
-        diff = angle - pred0
-        innovation = diff - tau * ceil((diff - pi) / tau)
+        innovation = angles[i] - pred0
+        if not near:
+            innovation = innovation - tau * ceil((innovation - pi) / tau)
         if innovation * innovation > gate:
-            break
+            return i, (x0, x1, x2)
         w = innovation / s
         x0, x1, x2 = pred0 + p00 * w, x1 + c1 * x2 + p01 * w, x2 + p02 * w
         if with_rate:
-            w = (rate - x1) / s2  # type: ignore[operator]
+            w = (rates[i] - x1) / s2  # type: ignore[index]
             x0, x1, x2 = x0 + m01 * w, x1 + m11 * w, x2 + m12 * w
         extend((x0, x1, x2))
-        last = t
-        i += 1
-    return i, (x0, x1, x2)
+    return stop, (x0, x1, x2)
 
+
+#: Below this squared gate, a sample that passes it is within 3 rad of the prediction, where
+#: ``wrap_angle`` changes nothing (``ceil((d - pi) / tau)`` is 0 for |d| < 3, and ``d - 0.0`` is ``d``).
+_NEAR = 9.0
 
 #: The steady loop of each order.
 STEADY_RUN = {3: _run3, 4: _run4}
