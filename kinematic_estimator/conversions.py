@@ -324,6 +324,16 @@ class MarkerThrottle:
             return True
         return False
 
+    def due_among(self, stamps_ns: Sequence[int]) -> list[int]:
+        """The indices of ``stamps_ns`` (in order) whose markers are due: :meth:`due` for each."""
+        out, last, period = [], self._last_ns, MARKER_PERIOD_NS
+        for index, stamp in enumerate(stamps_ns):
+            if last is None or stamp - last >= period:
+                last = stamp
+                out.append(index)
+        self._last_ns = last
+        return out
+
 
 class EstimateMessages:
     """The messages one estimate turns into, exactly as the node publishes them.

@@ -32,6 +32,7 @@ from msg_tools.typesupport import serialize
 __all__ = ["BatchEncoder", "Rows"]
 
 _UNUSABLE = int(Validity.unusable())
+_MARKERS_VERIFY_EVERY = 256
 _POINT = "points[0]."
 _POSE = _POINT + "transforms[0]."
 
@@ -63,6 +64,7 @@ class BatchEncoder:
         self._layouts: dict[str, FixedLayout] = {}
         self._verify_every = verify_every
         self._count = 0
+        self._marker_count = 0
         self._exact = False
         self._markers = conversions.MarkerThrottle()
 
@@ -86,9 +88,9 @@ class BatchEncoder:
         for run in np.split(usable, bounds):
             out.append(self._run(batch, solution, run, bool(~batch.warming_up[run[0]])))
         if self.publish_markers:
-            due = [i for i in usable.tolist() if self._markers.due(int(batch.stamp_ns[i]))]
-            if due:
-                out.append(self._marker_rows(batch, solution, np.asarray(due)))
+            due = usable[self._markers.due_among(batch.stamp_ns[usable].tolist())]
+            if due.size:
+                out.append(self._marker_rows(batch, solution, due))
         return out
 
     # -- configuration and passive joint ---------------------------------------------------------
@@ -215,8 +217,10 @@ class BatchEncoder:
         for path, xy in placed:
             values[path + ".x"], values[path + ".y"] = xy[:, 0], xy[:, 1]
         payload = layout.pack(at.size, values)
-        first = int(at[0])
-        if payload[0].tobytes() != self._marker_message(batch, sol, first):
-            self._switch(int(batch.stamp_ns[first]))
-            return self._marker_rows(batch, sol, at)
+        picks = [k for k in range(at.size) if (self._marker_count + k) % _MARKERS_VERIFY_EVERY == 0]
+        self._marker_count += at.size
+        for k in picks:  # the first MarkerArray and every 256th (a few per minute of markers)
+            if payload[k].tobytes() != self._marker_message(batch, sol, int(at[k])):
+                self._switch(int(batch.stamp_ns[at[k]]))
+                return self._marker_rows(batch, sol, at)
         return Rows((MARKERS_TOPIC,), (payload,), stamp_ns)

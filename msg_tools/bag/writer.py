@@ -1,19 +1,19 @@
-"""Write a rosbag2 bag: one chunked, indexed ``<name>_0.mcap`` (through :mod:`mcap`'s Writer) and
-``metadata.yaml`` version 9 (Jazzy).
+"""Write a rosbag2 bag: one chunked, indexed ``<name>_0.mcap`` and ``metadata.yaml`` version 9 (Jazzy).
 
-Chunks are zstd-compressed when mcap can write zstd (the ``zstandard`` module is installed), else
-lz4, else uncompressed: asked through mcap's public API (its Writer refuses a compression it cannot
-write with :class:`mcap.exceptions.UnsupportedCompressionError`). Every finished chunk is flushed to
-the operating system at once, so a process that dies mid-write loses at most the chunk in
-progress, and the reader's scan recovers the rest. ``metadata.yaml`` is also written when the
-``with`` body raises.
+The MCAP file is the one :mod:`mcap`'s Writer writes (:class:`~msg_tools.bag.mcap_writer.McapWriter`
+writes its bytes, and rows of messages at once: :meth:`BagWriter.write_rows`). Chunks are
+zstd-compressed when mcap could write zstd (the ``zstandard`` module is importable), else lz4,
+else uncompressed. Every finished chunk is flushed to the operating system at once, so a process
+that dies mid-write loses at most the chunk in progress (and, with ``background=True``, the one
+being compressed), and the reader's scan recovers the rest. ``metadata.yaml`` is also written when
+the ``with`` body raises.
 """
 
 from __future__ import annotations
 
 import contextlib
 import functools
-import io
+import importlib
 import os
 import shutil
 from dataclasses import dataclass
@@ -22,8 +22,6 @@ from typing import Any
 
 import numpy as np
 import yaml
-from mcap.exceptions import UnsupportedCompressionError
-from mcap.writer import CompressionType, Writer
 from numpy.typing import ArrayLike, NDArray
 
 from msg_tools.bag.mcap_writer import McapWriter
@@ -34,20 +32,22 @@ from msg_tools.typesupport import message_definition, normalize_type_name, seria
 __all__ = ["BagWriter"]
 
 _U64_MAX = 2**64 - 1
-_COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
-_CHUNK_COMPRESSION = {CompressionType.ZSTD: "zstd", CompressionType.LZ4: "lz4", CompressionType.NONE: ""}
+_COMPRESSION = {"zstd": "zstd", "lz4": "lz4", "none": ""}  # option -> the chunk's compression field
 
 
 @functools.cache
-def best_compression() -> CompressionType:
-    """The best chunk compression mcap can write here: zstd, else lz4, else none."""
-    for kind in (CompressionType.ZSTD, CompressionType.LZ4):
+def best_compression() -> str:
+    """The best chunk compression mcap can write here: ``"zstd"``, else ``"lz4"``, else ``""`` (none).
+
+    As :class:`mcap.writer.Writer` decides it: by whether ``zstandard`` (or ``lz4``) can be imported.
+    """
+    for module, kind in (("zstandard", "zstd"), ("lz4.frame", "lz4")):
         try:
-            Writer(io.BytesIO(), compression=kind)
-        except UnsupportedCompressionError:
+            importlib.import_module(module)
+        except ImportError:
             continue
         return kind
-    return CompressionType.NONE
+    return ""
 
 
 @dataclass
@@ -111,7 +111,7 @@ class BagWriter(contextlib.AbstractContextManager):
         self._closed = False
         self._file = open(self.path / self.file_name, "wb")  # noqa: SIM115 - closed by close()
         kind = best_compression() if compression is None else _COMPRESSION[compression]
-        self._mcap = McapWriter(self._file, chunk_size, _CHUNK_COMPRESSION[kind], background, zstd_level)
+        self._mcap = McapWriter(self._file, chunk_size, kind, background, zstd_level)
         self._mcap.start(profile="ros2", library="msg_tools (mcap python)")
 
     def _prepare_directory(self, overwrite: bool) -> None:

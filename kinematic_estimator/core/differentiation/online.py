@@ -230,7 +230,7 @@ class AngleFilter:
         has_rate = None if rates_rad_s is None else [r is not None for r in rates_rad_s]
         rates = None if rates_rad_s is None else [math.nan if r is None else float(r) for r in rates_rad_s]
         statuses: list[UpdateStatus] = []
-        states = array("d")
+        states: list[float] = []  # a list: its extend is the cheapest per sample, converted once at the end
         lasts = array("q")
         restarts: list[int] = []
         run = STEADY_RUN[self._n]
@@ -268,7 +268,7 @@ class AngleFilter:
                 i = stop
         return BatchUpdate(
             statuses,
-            np.frombuffer(states, dtype=np.float64).reshape(count, self._n),
+            np.array(states, dtype=np.float64).reshape(count, self._n),
             np.frombuffer(lasts, dtype=np.int64),
             restarts,
         )
