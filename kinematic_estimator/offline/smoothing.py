@@ -64,7 +64,7 @@ class OfflineRecord:
         self.config = config
         self.pairer: ApproximateTimePairer[float] = ApproximateTimePairer(config.sync_queue_size, config.sync_slop_ns)
         self.stamps = (array("q"), array("q"))
-        self.angles = (array("d"), array("d"))
+        self.angles = [array("d"), array("d")]  # released by phase 3 once smoothed
         self.offset_stamps, self.offset_x, self.offset_y = array("q"), array("d"), array("d")
         self.rejected: dict[str, int] = {}
 
@@ -205,14 +205,19 @@ def _smooth_all(record: OfflineRecord, tunings: list[ContactTuning], spill: _Spi
         done += count
         report("smooth", done, total)
 
-    channels = [(*record.contact(side), tunings[side].config, tunings[side].process_noise) for side in (0, 1)]
-    if offsets:
-        stamps = np.frombuffer(record.offset_stamps, dtype=np.int64)
-        for values in (record.offset_x, record.offset_y):
-            channels.append((stamps, np.frombuffer(values, dtype=np.float64), record.config.offset_filter, None))
-    for channel, (stamps, values, config, q) in enumerate(channels):
+    def channels():  # one at a time, each contact's angles released once smoothed
+        for side in (0, 1):
+            yield (*record.contact(side), tunings[side].config, tunings[side].process_noise)
+            record.angles[side] = array("d")
+        if offsets:
+            stamps = np.frombuffer(record.offset_stamps, dtype=np.int64)
+            for values in (record.offset_x, record.offset_y):
+                yield stamps, np.frombuffer(values, dtype=np.float64), record.config.offset_filter, None
+
+    for channel, (stamps, values, config, q) in enumerate(channels()):
         for first, states in smooth_blocks(stamps, values, config, process_noise=q, progress=step):
             spill.write(channel, first, states)
+        del stamps, values
 
 
 def _write_all(record: OfflineRecord, spill: _Spill, pipeline: EstimatorPipeline, output, report) -> None:

@@ -40,11 +40,26 @@ def unwrap_angle(previous_rad: float, angle_rad: float) -> float:
 
 
 def unwrap_series(angles_rad: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Continuous version of a series of angles (N,): each step wrapped into (-pi, pi]."""
+    """Continuous version of a series of angles (N,): each step wrapped into (-pi, pi].
+
+    Computed in place in two arrays of N (the same float operations as ``wrap_array`` and
+    ``cumsum``), so that a long record needs no more than twice its own memory.
+    """
     if angles_rad.size < 2:
         return angles_rad.astype(np.float64, copy=True)
-    steps = wrap_array(np.diff(angles_rad))
-    return np.concatenate(([angles_rad[0]], angles_rad[0] + np.cumsum(steps)))
+    out = np.empty(angles_rad.size)
+    steps = out[1:]
+    np.subtract(angles_rad[1:], angles_rad[:-1], out=steps)
+    turns = steps - math.pi  # wrap_array, step by step in place: x - tau * ceil((x - pi) / tau)
+    np.divide(turns, math.tau, out=turns)
+    np.ceil(turns, out=turns)
+    np.multiply(turns, math.tau, out=turns)
+    np.subtract(steps, turns, out=steps)
+    del turns
+    np.cumsum(steps, out=steps)
+    np.add(angles_rad[0], steps, out=steps)
+    out[0] = angles_rad[0]
+    return out
 
 
 def first_bad(mask: NDArray[np.bool_]) -> int:
@@ -58,7 +73,7 @@ def validated_series(
     t = np.asarray(stamps_ns)
     if t.dtype.kind not in "iu":
         raise ValueError(f"stamps_ns must be integer nanoseconds, got dtype {t.dtype}")
-    t = t.astype(np.int64)
+    t = t.astype(np.int64, copy=False)
     y = np.asarray(angles_rad, dtype=np.float64)
     if t.ndim != 1 or t.size == 0 or y.shape != t.shape:
         raise ValueError(f"stamps_ns and angles_rad must be non-empty, 1-D, equal length: {t.shape}, {y.shape}")
@@ -71,8 +86,9 @@ def validated_series(
             raise ValueError(f"rates_rad_s must have the shape of stamps_ns {t.shape}, got {rates.shape}")
         if not np.all(np.isfinite(rates)):
             raise ValueError(f"rates_rad_s[{first_bad(~np.isfinite(rates))}] is not finite")
-    steps = np.diff(t)
-    if np.any(steps <= 0):
-        bad = first_bad(steps <= 0) + 1
+    increasing = t[1:] > t[:-1]
+    if not increasing.all():
+        bad = first_bad(~increasing) + 1
         raise ValueError(f"stamps_ns must be strictly increasing: stamps_ns[{bad}] <= stamps_ns[{bad - 1}]")
+    del increasing
     return t, unwrap_series(y), rates

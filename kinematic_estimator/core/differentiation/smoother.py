@@ -233,6 +233,16 @@ samples k and k + 1), as ``q(start, stop)`` -> (stop - start,) values; asked blo
 again for the same block in the backward pass (it must give the same values)."""
 
 
+def _median_in_place(values: NDArray[np.int64]) -> float:
+    """``float(np.median(values))``, partitioning ``values`` itself instead of a copy."""
+    middle = values.size // 2
+    if values.size % 2:
+        values.partition(middle)
+        return float(values[middle])
+    values.partition((middle - 1, middle))
+    return float((values[middle - 1] + values[middle]) / 2)
+
+
 def _q_source(q: float | ArrayLike | QSource) -> QSource:
     if callable(q):
         return q
@@ -272,17 +282,20 @@ def smooth_blocks(
     t, y, rates = validated_series(stamps_ns, angles_rad, rates_rad_s)
     order = config.order
     gap_ns = round(config.gap_s * 1e9)
-    steps = np.diff(t)
     noise = config.noise_rad
     if config.estimate_noise and y.size >= DIFFERENCE_ORDER + 2:
         noise = max(estimate_noise_std(y), 1e-6 * config.noise_rad)
+    steps = np.diff(t)
+    gaps = np.flatnonzero(steps > gap_ns)
     if process_noise is None:
-        inside = steps[steps <= gap_ns]
-        dt_nominal = float(np.median(inside)) * 1e-9 if inside.size else 1.0
+        inside = steps[steps <= gap_ns] if gaps.size else steps
+        dt_nominal = _median_in_place(inside) * 1e-9 if inside.size else 1.0
         process_noise = process_noise_density(noise, dt_nominal, config.bandwidth_hz, order)
+        del inside
+    del steps  # not kept while the blocks run: memory is the inputs and one block
     q = _q_source(process_noise)
     r = (noise**2, config.rate_noise_rad_s**2)
-    bounds = np.concatenate(([0], np.flatnonzero(steps > gap_ns) + 1, [y.size])).tolist()
+    bounds = np.concatenate(([0], gaps + 1, [y.size])).tolist()
     size = CHUNK_SAMPLES if block is None else block
     for a, b in reversed(list(itertools.pairwise(bounds))):
         seg_rates = None if rates is None else rates[a:b]
