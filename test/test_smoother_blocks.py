@@ -14,7 +14,13 @@ import tracemalloc
 import numpy as np
 import pytest
 
-from kinematic_estimator.core.differentiation import FilterConfig, process_noise, smooth_rts, transition_matrix
+from kinematic_estimator.core.differentiation import (
+    FilterConfig,
+    process_noise,
+    smooth_rts,
+    smoother,
+    transition_matrix,
+)
 from kinematic_estimator.core.differentiation.model import process_noise_density
 from kinematic_estimator.core.differentiation.smoother import smooth_blocks
 
@@ -105,6 +111,18 @@ def test_a_q_that_changes_along_the_record_is_textbook_rts_with_that_q(model: st
     np.testing.assert_allclose(got, _textbook(stamps, angles, config, q), rtol=1e-7, atol=1e-8)
     blocked = _collected(smooth_blocks(stamps, angles, config, process_noise=q, block=77))
     np.testing.assert_allclose(blocked, got, rtol=1e-9, atol=1e-12)
+
+
+def test_kept_covariances_spilled_to_a_file_give_the_same_numbers(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Irregular stamps: the forward pass keeps the costly covariances for the backward one, in
+    memory or (beyond its budget) in a temporary file: bit for bit what recomputing them gives."""
+    stamps, angles, rates = _long_record(3, 20_000)
+    stamps = stamps + np.random.default_rng(3).integers(-100_000, 100_000, stamps.size)  # jitter all along
+    held = _collected(smooth_blocks(stamps, angles, FilterConfig(), rates, block=3000))
+    monkeypatch.setattr(smoother, "KEEP_IN_MEMORY", 0)
+    np.testing.assert_array_equal(_collected(smooth_blocks(stamps, angles, FilterConfig(), rates, block=3000)), held)
+    monkeypatch.setattr(smoother, "KEEP_AFTER_STEPS", 10**9)  # recomputed in the backward pass
+    np.testing.assert_array_equal(_collected(smooth_blocks(stamps, angles, FilterConfig(), rates, block=3000)), held)
 
 
 def test_memory_does_not_grow_with_the_record() -> None:

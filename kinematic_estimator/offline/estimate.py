@@ -34,6 +34,7 @@ from kinematic_estimator.core.pipeline import EstimatorPipeline, FilteredBatch
 from kinematic_estimator.interface import GROUND_TRUTH_NAMESPACE, OUTPUT_TYPES, TACTILE_TOPICS, absolute
 from kinematic_estimator.offline.batch_encoder import BatchEncoder
 from kinematic_estimator.offline.input_decoder import OFFSET, DecodedInputs, InputDecoder
+from kinematic_estimator.offline.smoothing import Tuning, estimate_offline
 from msg_tools.bag import BagReader, BagWriter, MessageBatch
 from msg_tools.cdr_columns import gather_rows
 
@@ -147,15 +148,16 @@ def estimate_bag(
     offline: bool = False,
     overwrite: bool = False,
     progress: Progress | None = None,
-    tuning: object | None = None,
+    tuning: Tuning | None = None,
 ) -> EstimateSummary:
     """Run the estimator over ``in_bag`` and write its outputs (plus any ground truth) to ``out_bag``.
 
     Args:
         offline: the RTS smoother over the whole record instead of the causal filters.
         progress: called as the run goes (see :data:`Progress`).
-        tuning: ``--offline`` only: how to choose the smoother's process noise from the record
-            (see :mod:`kinematic_estimator.offline.smoothing`); None: the configuration's.
+        tuning: ``--offline`` only: phase 2, how each contact's filter model and process noise
+            (one q, or one per interval) are chosen from its whole record
+            (:data:`kinematic_estimator.offline.smoothing.Tuning`); None: the configuration's.
 
     Raises:
         BagError: the input cannot be read (what was estimated before the damage is kept).
@@ -169,8 +171,6 @@ def estimate_bag(
         decoder = InputDecoder(config.input_mode, config.geometry.arm_radius_m, reader.info.path)
         total = tactile_total(reader, config.input_mode)
         if offline:
-            from kinematic_estimator.offline.smoothing import estimate_offline
-
             estimate_offline(reader, decoder, pipeline, output, report, total, tuning)
         else:
             for batch in reader.batches():

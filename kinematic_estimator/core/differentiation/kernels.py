@@ -19,6 +19,7 @@ from typing import NamedTuple
 from kinematic_estimator.core.differentiation.model import PAIRS
 
 __all__ = [
+    "ANGLE_COV",
     "ANGLE_UPDATE",
     "BACKWARD",
     "PREDICT_COV",
@@ -151,7 +152,30 @@ def _rate_update4(x: tuple[float, ...], p: tuple[float, ...], innovation: float,
     return x, p, (1, w, (g0, g1, g2, g3))
 
 
+def _angle_cov3(p: tuple[float, ...], r: float) -> tuple[float, ...]:
+    """The covariance :func:`_angle_update3` leaves (the same operations), without the mean."""
+    p00, p01, p02, p11, p12, p22 = p
+    s = p00 + r
+    g0, g1, g2 = p00 / s, p01 / s, p02 / s
+    return (p00 - g0 * p00, p01 - g0 * p01, p02 - g0 * p02, p11 - g1 * p01, p12 - g1 * p02, p22 - g2 * p02)
+
+
+def _angle_cov4(p: tuple[float, ...], r: float) -> tuple[float, ...]:
+    """The covariance :func:`_angle_update4` leaves (the same operations), without the mean."""
+    p00, p01, p02, p03, p11, p12, p13, p22, p23, p33 = p
+    s = p00 + r
+    g0, g1, g2, g3 = p00 / s, p01 / s, p02 / s, p03 / s
+    return (
+        *(p00 - g0 * p00, p01 - g0 * p01, p02 - g0 * p02, p03 - g0 * p03),
+        *(p11 - g1 * p01, p12 - g1 * p02, p13 - g1 * p03),
+        *(p22 - g2 * p02, p23 - g2 * p03, p33 - g3 * p03),
+    )
+
+
 ANGLE_UPDATE = {3: _angle_update3, 4: _angle_update4}
+
+#: The covariance after an angle update, without the mean (the smoother's Riccati recursion).
+ANGLE_COV = {3: _angle_cov3, 4: _angle_cov4}
 
 RATE_UPDATE = {3: _rate_update3, 4: _rate_update4}
 

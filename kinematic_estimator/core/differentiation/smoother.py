@@ -14,15 +14,18 @@ from __future__ import annotations
 
 import itertools
 import math
+import os
+import tempfile
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
+from typing import BinaryIO
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from kinematic_estimator.core.differentiation.angles import validated_series
 from kinematic_estimator.core.differentiation.config import FilterConfig
-from kinematic_estimator.core.differentiation.kernels import ANGLE_UPDATE, PREDICT_COV, RATE_UPDATE, initial_state
+from kinematic_estimator.core.differentiation.kernels import ANGLE_COV, PREDICT_COV, RATE_UPDATE, initial_state
 from kinematic_estimator.core.differentiation.model import (
     DIAG,
     PAIRS,
@@ -43,6 +46,8 @@ from kinematic_estimator.core.differentiation.recursions import (
 
 __all__ = [
     "CHUNK_SAMPLES",
+    "KEEP_AFTER_STEPS",
+    "KEEP_IN_MEMORY",
     "QSource",
     "smooth_blocks",
     "smooth_rts",
@@ -69,9 +74,8 @@ def _converged(new: tuple[float, ...], old: tuple[float, ...], order: int) -> bo
 
 def _update_cov(p: tuple[float, ...], r: tuple[float, float | None], order: int) -> tuple[float, ...]:
     """Packed covariance after an angle measurement of variance r[0] (and a rate one of r[1])."""
-    zero = (0.0,) * order
-    p = ANGLE_UPDATE[order](zero, p, 0.0, r[0])[1]
-    return p if r[1] is None else RATE_UPDATE[order](zero, p, 0.0, r[1])[1]
+    p = ANGLE_COV[order](p, r[0])
+    return p if r[1] is None else RATE_UPDATE[order]((0.0,) * order, p, 0.0, r[1])[1]
 
 
 @dataclass(frozen=True)
@@ -88,6 +92,7 @@ class _Riccati:
     compare: bool
     key: tuple[float, ...] | None
     fill: tuple[float, ...] | None
+    steps: int = 0  # recursion steps computed so far (not filled)
 
 
 def _riccati(
@@ -120,6 +125,7 @@ def _riccati(
     else:
         fill = None
     previous_key = list(state.key) if state.key is not None else None
+    steps = 0
     lists: tuple[list, list, list] = ([], [], [])
     base = size  # rows [base, base + len(lists[0])) are in the lists (converted a slice at a time)
     while i < size:
@@ -140,8 +146,9 @@ def _riccati(
             continue
         rows.append(p_pred)
         i += 1
+        steps += 1
     out[start:] = np.array(rows).reshape(-1, len(p))
-    return out, _Riccati(p, prev, compare, tuple(keys[-1].tolist()) if size else state.key, fill)
+    return out, _Riccati(p, prev, compare, tuple(keys[-1].tolist()) if size else state.key, fill, state.steps + steps)
 
 
 class _Segment:
@@ -183,9 +190,10 @@ class _Segment:
         q_table = q[:, None] * np.array(Q_COEF[self.order]) * dt_s[:, None] ** np.array(Q_POWER[self.order])
         return taylor_table(dt_s, self.order), q_table, np.stack((dt_ns.astype(np.float64), q), axis=1), dt_s
 
-    def _forward(self, c: slice, riccati: _Riccati, x: NDArray[np.float64]):
+    def _forward(self, c: slice, riccati: _Riccati, x: NDArray[np.float64], p_pred: NDArray | None = None):
         taylor, q_table, keys, _ = self._tables(c)
-        p_pred, riccati = _riccati(riccati, keys, taylor, q_table, self.r_used)
+        if p_pred is None:
+            p_pred, riccati = _riccati(riccati, keys, taylor, q_table, self.r_used)
         gain, s_inv = gains(p_pred, self.r_used)
         cy = slice(c.start + 1, c.stop + 1)
         ys = self.y[cy, None] if self.rates is None else np.stack((self.y[cy], self.rates[cy]), axis=1)
@@ -207,13 +215,18 @@ class _Segment:
         riccati = _Riccati(self.p0, self.p0, False, None, None)
         x = np.array(self.x0)
         checkpoints = []
-        for c in self.blocks():
+        kept = _Covariances()
+        for number, c in enumerate(self.blocks()):
             checkpoints.append((riccati, x))
-            _, riccati, x = self._forward(c, riccati, x)
+            steps = riccati.steps
+            (_taylor, _gain, p_pred, _x_pred, _weights), riccati, x = self._forward(c, riccati, x)
+            if riccati.steps - steps > KEEP_AFTER_STEPS:  # costly to recompute: kept for the backward pass
+                kept.put(number, p_pred)
         lam = np.zeros(self.order)
         taylor_after = None  # Taylor row of the first interval after the block (lambda = 0 after the end)
-        for c, (riccati, x) in zip(reversed(self.blocks()), reversed(checkpoints), strict=True):
-            (taylor, gain, p_pred, x_pred, weights), _, _ = self._forward(c, riccati, x)
+        blocks = list(enumerate(self.blocks()))
+        for (number, c), (riccati, x) in zip(reversed(blocks), reversed(checkpoints), strict=True):
+            (taylor, gain, p_pred, x_pred, weights), _, _ = self._forward(c, riccati, x, kept.take(number))
             following = taylor[-1:] if taylor_after is None else taylor_after
             lam_c = backward_adjoints(np.concatenate((taylor[1:], following)), gain, weights, lam)
             states = x_pred + packed_matvec(p_pred, lam_c)
@@ -225,6 +238,50 @@ class _Segment:
                 yield 0, np.concatenate((first[None], states))
             else:
                 yield c.start + 1, states
+        kept.close()
+
+
+#: A block whose covariance recursion took more steps than this (irregular sampling) keeps its
+#: predicted covariances from the forward pass for the backward one instead of recomputing them.
+KEEP_AFTER_STEPS = 1024
+#: Bytes of kept covariances held in memory; more go to a temporary file (so memory stays bounded).
+KEEP_IN_MEMORY = 8 << 20
+
+
+class _Covariances:
+    """The predicted covariances of the blocks that were costly to compute (irregular sampling),
+    kept from the forward pass for the backward one: the same numbers as recomputing them, in
+    memory up to :data:`KEEP_IN_MEMORY` bytes, beyond that in a temporary file (not in memory)."""
+
+    def __init__(self) -> None:
+        self._held: dict[int, NDArray[np.float64] | tuple[int, tuple[int, int]]] = {}
+        self._bytes = 0
+        self._file: BinaryIO | None = None
+        self._end = 0
+
+    def put(self, number: int, p_pred: NDArray[np.float64]) -> None:
+        if self._bytes + p_pred.nbytes <= KEEP_IN_MEMORY:
+            self._held[number] = p_pred
+            self._bytes += p_pred.nbytes
+            return
+        if self._file is None:
+            self._file = tempfile.TemporaryFile(prefix="smooth_blocks_")  # noqa: SIM115 - closed by close()
+        data = np.ascontiguousarray(p_pred).tobytes()
+        os.pwrite(self._file.fileno(), data, self._end)
+        self._held[number] = (self._end, p_pred.shape)
+        self._end += len(data)
+
+    def take(self, number: int) -> NDArray[np.float64] | None:
+        held = self._held.pop(number, None)
+        if held is None or isinstance(held, np.ndarray):
+            return held
+        offset, shape = held
+        data = os.pread(self._file.fileno(), shape[0] * shape[1] * 8, offset)  # type: ignore[union-attr]
+        return np.frombuffer(data, dtype=np.float64).reshape(shape)
+
+    def close(self) -> None:
+        if self._file is not None:
+            self._file.close()
 
 
 QSource = Callable[[int, int], ArrayLike]
