@@ -147,6 +147,8 @@ class AngleFilter:
         self._q_coef: tuple[float, ...] = ()
         self._cache: dict[int, tuple[tuple[float, ...], tuple[float, ...]]] = {}
         self._outliers_in_row = 0
+        # (taylor, q, x_pred, p_pred) of the last outlier check, for the step that follows it
+        self._prediction: tuple[tuple[float, ...], ...] | None = None
 
     @property
     def config(self) -> FilterConfig:
@@ -260,7 +262,7 @@ class AngleFilter:
             stop, x = run(gains, self._x, angles, rates, i, stop, states)
             if stop > i:
                 taken = stop - i
-                self._x, self._last = x, stamps[stop - 1]
+                self._x, self._last, self._prediction = x, stamps[stop - 1], None
                 self._counts["accepted"] += taken
                 self._dts.extend([gains.dt_ns] * min(taken, _DT_WINDOW))
                 statuses.extend([UpdateStatus.ACCEPTED] * taken)
@@ -316,13 +318,16 @@ class AngleFilter:
         if gate <= 0.0 or not self._q_coef:  # no process noise yet: the second sample after a start
             return False
         taylor, q = self._model(stamp - self._last)  # type: ignore[operator]
-        predicted = self._predict_mean(self._x, taylor)[0]
-        variance = self._predict_cov(self._p, taylor, q)[0] + self._r
+        x_pred, p_pred = self._predict_mean(self._x, taylor), self._predict_cov(self._p, taylor, q)
+        self._prediction = (taylor, q, x_pred, p_pred)  # the step reuses it if the model stays the same
+        predicted = x_pred[0]
+        variance = p_pred[0] + self._r
         innovation = wrap_angle(angle - predicted)
         return innovation * innovation > max(gate * gate * variance, OUTLIER_FLOOR_RAD * OUTLIER_FLOOR_RAD)
 
     def _reinitialise(self, stamp: int, angle: float, rate: float | None) -> None:
         self._x, self._p = initial_state(self._n, angle, rate, self._r, self._r_rate)
+        self._prediction = None
         if self._lag_ns > 0:
             self._window.clear()
             self._window.append(LagEntry(stamp, self._x, self._p, None, ()))
@@ -331,8 +336,13 @@ class AngleFilter:
         dt_ns = stamp - self._last  # type: ignore[operator]
         self._note_interval(dt_ns)
         taylor, q = self._model(dt_ns)
-        x_pred = self._predict_mean(self._x, taylor)
-        p_pred = self._predict_cov(self._p, taylor, q)
+        known = self._prediction
+        self._prediction = None
+        if known is not None and known[0] is taylor and known[1] is q:  # the outlier check's prediction
+            x_pred, p_pred = known[2], known[3]
+        else:
+            x_pred = self._predict_mean(self._x, taylor)
+            p_pred = self._predict_cov(self._p, taylor, q)
         x, p, first = self._angle_update(x_pred, p_pred, wrap_angle(angle - x_pred[0]), self._r)
         corrections: tuple[Correction, ...] = (first,)
         if rate is not None:
