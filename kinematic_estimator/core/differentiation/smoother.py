@@ -379,9 +379,11 @@ def smooth_rts(
     ``process_noise`` replaces that q by one chosen from the data, per interval if need be (see
     :func:`smooth_blocks`, which computes this in bounded memory).
 
-    Vectorised (:func:`~.recursions.linear_recursion`, in blocks of :data:`CHUNK_SAMPLES` samples); only the covariance
-    recursion runs per sample in plain floats, and on regular sampling only until it has
-    converged. Measured: 1e6 samples in ~2.5 s regular, ~6 s with jittered stamps.
+    Vectorised (:mod:`.recursions`, in blocks of :data:`CHUNK_SAMPLES` intervals); only the
+    covariance recursion runs per sample in plain floats, on regular sampling only until it has
+    converged (the constant-gain rest is one matrix recursion). Measured on a loaded 2-core machine:
+    1e6 samples in ~1.8 s regular, ~10 s with jittered stamps (where the recursion runs for every
+    interval).
 
     Args:
         stamps_ns: strictly increasing stamps (N,), integer ns.
