@@ -115,3 +115,35 @@ def test_progress_covers_the_tactile_input_and_every_phase(tmp_path: Path) -> No
             assert [d for d, _ in mine] == sorted(d for d, _ in mine) and len({t for _, t in mine}) == 1
             assert mine[-1][0] == mine[-1][1] > 0, (phase, mine[-1])  # 100 % at the end of each phase
         assert next(total for p, _d, total in reports if p == "read") == 6000  # tactile only, not the truth
+
+
+def test_the_tuning_phase_chooses_each_contacts_smoother(tmp_path: Path) -> None:
+    """Phase 2's plug point (for the self-tuning): what it returns is what the smoother uses."""
+    import dataclasses
+
+    from kinematic_estimator.core.differentiation.model import process_noise_density
+    from kinematic_estimator.offline.smoothing import ContactTuning
+
+    config = estimator_config(default_values())
+    write_bag(tmp_path / "in", Scenario(duration_s=2.0, rate_hz=500.0, noise_rad=1e-3), config)
+    seen: list[tuple[int, int]] = []
+
+    def slower(contact, stamps, angles, filter_config):
+        seen.append((contact, stamps.size))
+        assert stamps.size == angles.size and filter_config == config.filter
+        return ContactTuning(dataclasses.replace(filter_config, bandwidth_hz=3.0))
+
+    estimate_bag(tmp_path / "in", tmp_path / "tuned", config, offline=True, tuning=slower)
+    assert seen == [(0, 1000), (1, 1000)]
+    three = dataclasses.replace(config, filter=dataclasses.replace(config.filter, bandwidth_hz=3.0))
+    estimate_bag(tmp_path / "in", tmp_path / "three", three, offline=True)
+    assert _configurations(tmp_path / "tuned") == _configurations(tmp_path / "three")
+
+    q = process_noise_density(config.filter.noise_rad, 2e-3, config.filter.bandwidth_hz, config.filter.order)
+
+    def per_interval(contact, stamps, angles, filter_config):  # one q per interval, all the default's
+        return ContactTuning(filter_config, np.full(stamps.size - 1, q))
+
+    estimate_bag(tmp_path / "in", tmp_path / "per_interval", config, offline=True, tuning=per_interval)
+    estimate_bag(tmp_path / "in", tmp_path / "default", config, offline=True)
+    assert _configurations(tmp_path / "per_interval") == _configurations(tmp_path / "default")

@@ -55,8 +55,9 @@ ZSTD_LEVEL = 1
 _UNUSABLE = int(Validity.unusable())
 
 Progress = Callable[[str, int, int], None]
-"""``progress(phase, done, total)``: phase ``"read"`` (tactile messages read of the bag's),
-``"smooth"`` (smoother passes over the samples, ``--offline``) or ``"write"`` (estimates written)."""
+"""``progress(phase, done, total)``: phase ``"read"`` (tactile messages read of the bag's), and with
+``--offline`` ``"tune"`` (contacts tuned, with a tuning), ``"smooth"`` (smoother passes over the
+samples) and ``"write"`` (estimates written)."""
 
 
 @dataclass

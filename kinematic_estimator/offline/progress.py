@@ -18,6 +18,7 @@ __all__ = ["PHASE_NAMES", "TerminalProgress", "shared_terminal_progress"]
 #: What each phase is called on the line, and the unit of its rate.
 PHASE_NAMES = {
     "read": ("reading", "msg/s"),
+    "tune": ("tuning", "contacts/s"),
     "smooth": ("smoothing", "samples/s"),
     "write": ("writing", "estimates/s"),
     "bags": ("bags", "msg/s"),

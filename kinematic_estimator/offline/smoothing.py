@@ -183,10 +183,14 @@ def estimate_offline(
     offsets = len(record.offset_stamps)
     if pairs == 0:
         return
-    tunings = [  # phase 2
-        tuning(side, *record.contact(side), config.filter) if tuning is not None else ContactTuning(config.filter)
-        for side in (0, 1)
-    ]
+    tunings = []  # phase 2
+    for side in (0, 1):
+        if tuning is None:
+            tunings.append(ContactTuning(config.filter))
+            continue
+        report("tune", side, 2)
+        tunings.append(tuning(side, *record.contact(side), config.filter))
+        report("tune", side + 1, 2)
     spill = _Spill([pairs, pairs, offsets, offsets])
     try:
         _smooth_all(record, tunings, spill, report)  # phase 3
