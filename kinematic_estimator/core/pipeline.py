@@ -460,7 +460,7 @@ class EstimatorPipeline:
     def _take_reference(
         self, theta: NDArray[np.float64], solution: kinematics.KinematicsSolution
     ) -> kinematics.KinematicsSolution:
-        usable = (solution.flags & int(kinematics.Validity.unusable())) == 0
+        usable = (solution.flags & kinematics.UNUSABLE_FLAGS) == 0
         if not np.any(usable):
             return solution
         first = int(np.argmax(usable))

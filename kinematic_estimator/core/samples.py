@@ -66,7 +66,7 @@ class ObjectEstimate:
     @property
     def usable(self) -> bool:
         """False when no configuration number may be published (singular, non-finite, l < 0)."""
-        return int(self.solution.flags) & int(kinematics.Validity.unusable()) == 0
+        return int(self.solution.flags) & kinematics.UNUSABLE_FLAGS == 0
 
 
 class InputEvent(enum.Enum):

@@ -23,7 +23,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from kinematic_estimator import conversions
-from kinematic_estimator.core.kinematics import ArmGeometry, KinematicsSolution, Validity
+from kinematic_estimator.core.kinematics import UNUSABLE_FLAGS, ArmGeometry, KinematicsSolution
 from kinematic_estimator.core.samples import FilteredBatch
 from kinematic_estimator.interface import CONFIGURATION_TOPIC, MARKERS_TOPIC, PASSIVE_JOINT_TOPIC
 from msg_tools.cdr_columns import FixedLayout
@@ -31,7 +31,6 @@ from msg_tools.typesupport import serialize
 
 __all__ = ["BatchEncoder", "Rows"]
 
-_UNUSABLE = int(Validity.unusable())
 _MARKERS_VERIFY_EVERY = 256
 _POINT = "points[0]."
 _POSE = _POINT + "transforms[0]."
@@ -79,7 +78,7 @@ class BatchEncoder:
         Per run of estimates of one shape (with or without rates), configuration and passive joint
         rows in stamp order; then the markers due, in stamp order.
         """
-        usable = np.flatnonzero((solution.flags & _UNUSABLE) == 0)
+        usable = np.flatnonzero((solution.flags & UNUSABLE_FLAGS) == 0)
         if usable.size == 0:
             return []
         with_rates = ~batch.warming_up[usable]

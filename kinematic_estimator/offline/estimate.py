@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from kinematic_estimator.core.config import EstimatorConfig
-from kinematic_estimator.core.kinematics import Validity
+from kinematic_estimator.core.kinematics import UNUSABLE_FLAGS
 from kinematic_estimator.core.pipeline import EstimatorPipeline, FilteredBatch
 from kinematic_estimator.interface import GROUND_TRUTH_NAMESPACE, OUTPUT_TYPES, TACTILE_TOPICS, absolute
 from kinematic_estimator.offline.batch_encoder import BatchEncoder
@@ -52,7 +52,6 @@ _GROUND_TRUTH_PREFIX = absolute(GROUND_TRUTH_NAMESPACE) + "/"
 #: zstd level of the output bags: level 1 makes them as small as the default 3 (their doubles hardly
 #: compress either way), 40 % faster; the chunks are compressed by a thread of their own.
 ZSTD_LEVEL = 1
-_UNUSABLE = int(Validity.unusable())
 
 Progress = Callable[[str, int, int], None]
 """``progress(phase, done, total)``: phase ``"read"`` (tactile messages read of the bag's), and with
@@ -113,7 +112,7 @@ class OutputWriter:
             return
         solution = pipeline.solve_batch(samples)
         self.summary.estimates += len(samples)
-        self.summary.published += int(np.count_nonzero((solution.flags & _UNUSABLE) == 0))
+        self.summary.published += int(np.count_nonzero((solution.flags & UNUSABLE_FLAGS) == 0))
         for rows in self.encoder.encode(samples, solution):
             self.writer.write_rows([absolute(t) for t in rows.topics], list(rows.payloads), rows.stamp_ns)
 
