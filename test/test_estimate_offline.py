@@ -147,3 +147,42 @@ def test_the_tuning_phase_chooses_each_contacts_smoother(tmp_path: Path) -> None
     estimate_bag(tmp_path / "in", tmp_path / "per_interval", config, offline=True, tuning=per_interval)
     estimate_bag(tmp_path / "in", tmp_path / "default", config, offline=True)
     assert _configurations(tmp_path / "per_interval") == _configurations(tmp_path / "default")
+
+
+class _Terminal:
+    """A stream that says it is a terminal, recording what is drawn."""
+
+    def __init__(self, tty: bool) -> None:
+        self.tty, self.text = tty, ""
+
+    def isatty(self) -> bool:
+        return self.tty
+
+    def write(self, text: str) -> None:
+        self.text += text
+
+    def flush(self) -> None:
+        pass
+
+
+def test_progress_line_on_a_terminal_and_nothing_on_a_pipe() -> None:
+    from kinematic_estimator.offline.progress import TerminalProgress
+
+    now = [0.0]
+    terminal, pipe = _Terminal(True), _Terminal(False)
+    for stream in (terminal, pipe):
+        progress = TerminalProgress(stream, clock=lambda: now[0])
+        now[0] = 0.0
+        progress("read", 0, 1000)
+        now[0] = 2.0
+        progress("read", 500, 1000)
+        now[0] = 3.0
+        progress("smooth", 0, 4000)
+        now[0] = 4.0
+        progress("smooth", 4000, 4000)
+        progress.close()
+    assert pipe.text == ""
+    lines = terminal.text.split("\r")
+    assert "reading" in lines[2] and " 50.0%" in lines[2] and "250 msg/s" in lines[2] and "0:02 left" in lines[2]
+    assert "smoothing" in lines[-1] and "100.0%" in lines[-1] and "4,000 samples/s" in lines[-1]
+    assert terminal.text.endswith("\n")
