@@ -33,7 +33,7 @@ estimator_node:
         max_hz: 200.0               # (capped at half the sample rate)
         hazard_per_s: 0.3           # how readily the chosen bandwidth moves (1/s)
     arms:
-      offset_noise_m: 0.0001        # noise of arms/left_offset (m)
+      offset_noise_m: auto          # auto, or the noise of arms/left_offset (m)
     singularity_threshold: 0.05     # min |sin(theta1 - theta2)| to solve eq. 11
     time_jump_threshold_s: 0.5      # an input this much older than the newest resets the filters
     stale_timeout_s: 0.5            # an input silent this long is STALE in /diagnostics

@@ -22,9 +22,9 @@ from kinematic_estimator.core.differentiation import (
     make_angle_filter,
     process_noise,
     process_noise_density,
+    smooth_record,
     smooth_rts,
     transition_matrix,
-    tune_record,
 )
 from kinematic_estimator.core.differentiation.steady_state import (
     fixed_lag_coefficients,
@@ -198,7 +198,8 @@ def test_auto_is_close_to_the_best_fixed_tuning_and_offline_to_the_best_smoother
         [errors(smooth_rts(stamps, y, FilterConfig(model=m, bandwidth_hz=b, noise_rad=noise))) for m, b in grid], axis=0
     )
     assert np.all(errors(causal(make_angle_filter(AUTO_CONFIG))) <= 1.3 * best_causal)
-    tuning, smoothed = tune_record(stamps, y, AUTO_CONFIG)
+    smoothed, tuning = smooth_record(stamps, y, AUTO_CONFIG)
+    assert tuning is not None
     assert np.all(errors(smoothed) <= 1.3 * best_smooth)
     assert tuning.noise_rad == pytest.approx(noise, rel=0.1)
     assert tuning.rate_bandwidth_hz.shape == (t.size - 1,)

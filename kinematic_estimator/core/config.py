@@ -175,7 +175,14 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
         0.0,
         10.0,
     ),
-    ParameterSpec("arms.offset_noise_m", 1e-4, "Noise of a measured left-arm offset (m).", 1e-8, 1.0),
+    ParameterSpec(
+        "arms.offset_noise_m",
+        AUTO,
+        "Noise of a measured left-arm offset, standard deviation (m); 'auto': estimated from the data.",
+        1e-8,
+        1.0,
+        auto=True,
+    ),
     ParameterSpec(
         "singularity_threshold",
         0.05,
@@ -352,7 +359,7 @@ def estimator_config(values: Mapping[str, Any]) -> EstimatorConfig:
     )
     offset_filter = FilterConfig(
         model=full["filter.model"],
-        noise_rad=full["arms.offset_noise_m"],
+        noise_rad=number_or_none("arms.offset_noise_m"),
         bandwidth_hz=number_or_none("filter.bandwidth_hz"),
         gap_s=full["filter.gap_s"],
         fixed_lag_s=full["filter.fixed_lag_s"],

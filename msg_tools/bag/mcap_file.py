@@ -17,8 +17,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, BinaryIO
 
+import numpy as np
 from mcap.opcode import Opcode
 
+from msg_tools.bag.batch import chunk_table
 from msg_tools.bag.records import (
     FOOTER,
     LAST_SPEC_OPCODE,
@@ -290,6 +292,89 @@ class McapFile:
             for j, msg in enumerate(tables.chunk(body, whole=True)):
                 heapq.heappush(heap, (msg.log_time, 1, (key, j), msg))
 
+    @property
+    def indexed(self) -> bool:
+        """True when the file has a valid summary (its chunks can be read as batches)."""
+        return self.index is not None
+
+    def batch_tables(
+        self, topic_of: dict[str, int], topics: frozenset[str] | None, start: int | None, end: int | None
+    ) -> Iterator[tuple[bytes, tuple[np.ndarray, ...]]]:
+        """:meth:`messages` of an indexed file a chunk at a time (chunks that overlap in time merged).
+
+        Yields (buffer, (topic index, log time, publish time, payload offset, payload size)), the
+        messages in the order :meth:`messages` gives them: by log time, then chunk, then place in
+        the chunk. ``topic_of`` maps topic names to the indices to give. BagCorruptError at damage.
+        """
+        count = 0
+        try:
+            for buffer, table in self._indexed_tables(topic_of, topics, start, end):
+                yield buffer, table
+                count += table[0].size
+        except DamageError as exc:
+            raise BagCorruptError(self.path, str(exc), count) from None
+        except OSError as exc:
+            raise BagCorruptError(self.path, f"read failed: {exc}", count) from None
+
+    def _indexed_tables(
+        self, topic_of: dict[str, int], topics: frozenset[str] | None, start: int | None, end: int | None
+    ) -> Iterator[tuple[bytes, tuple[np.ndarray, ...]]]:
+        assert self.index is not None
+        lookup = np.full(1 << 16, -1, dtype=np.int32)
+        wanted = np.zeros(1 << 16, dtype=bool)
+        for cid, channel in self.index.channels.items():
+            lookup[cid] = topic_of.get(channel.topic, -1)
+            wanted[cid] = topics is None or channel.topic in topics
+        refs = [
+            (number, ref)
+            for number, ref in enumerate(self.index.chunks)
+            if not (start is not None and ref.message_end_time < start)
+            and not (end is not None and ref.message_start_time > end)
+            and not (ref.channel_ids and not wanted[sorted(ref.channel_ids)].any())
+        ]
+        tables = RecordTables(self.index.schemas, self.index.channels)
+        held: list[tuple[bytes, tuple[np.ndarray, ...]]] = []  # chunks read, messages not yet given out
+        for number, ref in [*refs, (-1, None)]:  # type: ignore[list-item]
+            # No message of this chunk or a later one is older than its start: what is older goes out.
+            before = None if ref is None else ref.message_start_time
+            if held:
+                out, held = _merge_before(held, before)
+                if out is not None:
+                    yield out
+            if ref is not None:
+                held.append(self._chunk_table(number, ref, tables, lookup, wanted, start, end))
+
+    def _chunk_table(
+        self,
+        number: int,
+        ref: ChunkIndex,
+        tables: RecordTables,
+        lookup: np.ndarray,
+        wanted: np.ndarray,
+        start: int | None,
+        end: int | None,
+    ) -> tuple[bytes, tuple[np.ndarray, ...]]:
+        """One chunk's wanted messages: (data, (log time, chunk number, place, topic, publish, offset, size))."""
+        size = ref.chunk_length - RECORD_HEADER.size
+        body = self._read(ref.chunk_start_offset + RECORD_HEADER.size, size)
+        if len(body) != size:
+            raise DamageError(f"file is shorter than its chunk index says ({self.size} bytes)")
+        data, positions = tables.chunk_positions(body, whole=True)
+        channel, log_time, publish_time, offset, length = chunk_table(data, positions)
+        known = np.isin(channel, np.fromiter(tables.channels, np.int64, len(tables.channels)))
+        if not known.all():
+            raise DamageError(f"message refers to unknown channel id {int(channel[~known][0])}")
+        if log_time.size and (log_time.min() < ref.message_start_time or log_time.max() > ref.message_end_time):
+            raise DamageError("chunk holds messages outside the time range its index gives")
+        keep = wanted[channel]
+        if start is not None:
+            keep &= log_time >= start
+        if end is not None:
+            keep &= log_time <= end
+        place = np.flatnonzero(keep)
+        table = (log_time[keep], np.full(place.size, number), place, lookup[channel[keep]])
+        return data, (*table, publish_time[keep], offset[keep], length[keep])
+
     def _scan(self, on_channel: Callable[[Channel], None] | None = None) -> Iterator[Message]:
         """Messages in file order (sorted within chunks), reading records from the start.
 
@@ -343,3 +428,25 @@ class McapFile:
         except DamageError:
             return
         yield from msgs
+
+
+def _merge_before(
+    held: list[tuple[bytes, tuple[np.ndarray, ...]]], before: int | None
+) -> tuple[tuple[bytes, tuple[np.ndarray, ...]] | None, list[tuple[bytes, tuple[np.ndarray, ...]]]]:
+    """The held messages older than ``before`` (None: all), in the index heap's order (log time, chunk,
+    place), as one table on one buffer; and what stays held."""
+    buffers, parts, rest, base = [], [], [], 0
+    for data, table in held:
+        out = table[0] < before if before is not None else np.ones(table[0].size, dtype=bool)
+        if out.any():
+            buffers.append(data)
+            parts.append((*tuple(column[out] for column in table[:5]), table[5][out] + base, table[6][out]))
+            base += len(data)
+        if not out.all():
+            rest.append((data, tuple(column[~out] for column in table)))
+    if not parts:
+        return None, rest
+    log_time, number, place, topic, publish_time, offset, length = (np.concatenate(c) for c in zip(*parts, strict=True))
+    order = np.lexsort((place, number, log_time))
+    buffer = buffers[0] if len(buffers) == 1 else b"".join(buffers)
+    return (buffer, (topic[order], log_time[order], publish_time[order], offset[order], length[order])), rest

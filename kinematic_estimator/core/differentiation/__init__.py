@@ -17,12 +17,15 @@ above it):
 * :mod:`.config` -- :class:`FilterConfig`, the settings of every filter here;
 * :mod:`.kernels` -- the plain-float Kalman kernels (n = 3, 4) and the fixed-lag adjoint pass;
 * :mod:`.noise` -- :func:`estimate_noise_std`, the noise of a recorded series;
+* :mod:`.steady` -- the online filter's steady-state loops (:meth:`AngleFilter.update_batch`);
 * :mod:`.online` -- :class:`AngleFilter`: the online filter with fixed lag;
 * :mod:`.steady_state` -- steady-state gains, fixed-lag coefficients and transfer functions, batched;
 * :mod:`.bank` -- a bank of steady-state filters under a hidden Markov model of the bandwidth;
 * :mod:`.auto` -- :class:`AutoAngleFilter`, the self-tuning online filter (:func:`make_angle_filter`);
+* :mod:`.recursions` -- the smoother's vectorised linear recursions and passes;
+* :mod:`.smoother` -- :func:`smooth_rts` and :func:`smooth_blocks`: the offline RTS smoother, in
+  bounded memory, with a process noise per interval if given;
 * :mod:`.tuning` -- the self-tuning offline smoother (:func:`tune_record`, :func:`smooth_record`);
-* :mod:`.smoother` -- :func:`smooth_rts`: the offline RTS smoother;
 * :mod:`.finite_difference` -- :func:`finite_difference`, the naive baseline.
 
 New filters (e.g. self-tuning ones) go in modules of their own beside :mod:`.online`, built on
@@ -45,9 +48,10 @@ from kinematic_estimator.core.differentiation.online import (
     OUTLIER_FLOOR_RAD,
     OUTLIER_RESTART,
     AngleFilter,
+    BatchUpdate,
     UpdateStatus,
 )
-from kinematic_estimator.core.differentiation.smoother import smooth_rts
+from kinematic_estimator.core.differentiation.smoother import smooth_blocks, smooth_rts
 from kinematic_estimator.core.differentiation.tuning import (
     RecordTuning,
     describe_record_tuning,
@@ -62,6 +66,7 @@ __all__ = [
     "OUTLIER_RESTART",
     "AngleFilter",
     "AutoAngleFilter",
+    "BatchUpdate",
     "FilterConfig",
     "RecordTuning",
     "Tuning",
@@ -74,6 +79,7 @@ __all__ = [
     "model_order",
     "process_noise",
     "process_noise_density",
+    "smooth_blocks",
     "smooth_record",
     "smooth_rts",
     "transition_matrix",

@@ -44,9 +44,10 @@ from numpy.typing import NDArray
 from kinematic_estimator.core.differentiation.angles import unwrap_angle, wrap_angle
 from kinematic_estimator.core.differentiation.bank import BandwidthBank, BankSettings
 from kinematic_estimator.core.differentiation.config import AUTO, FilterConfig
-from kinematic_estimator.core.differentiation.model import ORDERS
+from kinematic_estimator.core.differentiation.kernels import PREDICT_MEAN
+from kinematic_estimator.core.differentiation.model import ORDERS, taylor_coefficients
 from kinematic_estimator.core.differentiation.noise import estimate_noise_std
-from kinematic_estimator.core.differentiation.online import OUTLIER_FLOOR_RAD, AngleFilter
+from kinematic_estimator.core.differentiation.online import OUTLIER_FLOOR_RAD, AngleFilter, BatchUpdate, UpdateStatus
 
 __all__ = [
     "SMOOTHER_LIKE_X",
@@ -228,6 +229,26 @@ class AutoAngleFilter(AngleFilter):
         limit = max(gate * math.sqrt(prediction[3][0]), OUTLIER_FLOOR_RAD)
         return abs(innovation) > limit
 
+    def update_batch(self, stamps_ns, angles_rad, rates_rad_s=None) -> BatchUpdate:
+        """:meth:`AngleFilter.update_batch` (its result: statuses, the 4-state after each sample,
+        last stamps, restarts), by :meth:`update` per sample: the bank has no steady shortcut."""
+        stamps = np.asarray(stamps_ns, dtype=np.int64).tolist()
+        angles = np.asarray(angles_rad, dtype=np.float64).tolist()
+        count = len(stamps)
+        statuses, restarts = [], []
+        states = np.full((count, 4), np.nan)
+        lasts = np.full(count, -1, dtype=np.int64)
+        for i in range(count):
+            rate = None if rates_rad_s is None or rates_rad_s[i] is None else float(rates_rad_s[i])
+            status = self.update(stamps[i], angles[i], rate)
+            statuses.append(status)
+            if status is UpdateStatus.REINITIALISED:
+                restarts.append(i)
+            if self._last is not None:
+                lasts[i] = self._last
+                states[i] = self._bank.state if self._bank is not None else (*self._x, 0.0, 0.0)[:4]
+        return BatchUpdate(statuses, states, lasts, restarts)
+
     def state_at(self, stamp_ns: int) -> NDArray[np.float64] | None:
         """Estimated ``[angle, rate, accel]`` at a stamp (see :meth:`AngleFilter.state_at`)."""
         bank = self._bank
@@ -236,7 +257,11 @@ class AutoAngleFilter(AngleFilter):
         stamp = operator.index(stamp_ns)
         last = self._last
         if stamp >= last:  # type: ignore[operator]
-            return (bank.transition_for(stamp - last) @ bank.state)[:3]  # type: ignore[operator]
+            # the base filter's float operations (PREDICT_MEAN), so that the pipeline's batch
+            # path (samples.propagate) gives the same bits from the states update_batch returns
+            dt_ns = stamp - last  # type: ignore[operator]
+            x = tuple(bank.state.tolist())
+            return np.array((PREDICT_MEAN[4](x, taylor_coefficients(dt_ns * 1e-9, 4)) if dt_ns else x)[:3])
         if stamp < last - self._lag_ns:  # type: ignore[operator]
             return None
         _order, bandwidth = bank.chosen

@@ -15,7 +15,10 @@ from __future__ import annotations
 import enum
 import math
 import operator
+from array import array
 from collections import deque
+from collections.abc import Sequence
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -40,11 +43,13 @@ from kinematic_estimator.core.differentiation.model import (
     taylor_coefficients,
 )
 from kinematic_estimator.core.differentiation.noise import estimate_noise_std
+from kinematic_estimator.core.differentiation.steady import STEADY_RUN, SteadyGains
 
 __all__ = [
     "OUTLIER_FLOOR_RAD",
     "OUTLIER_RESTART",
     "AngleFilter",
+    "BatchUpdate",
     "UpdateStatus",
 ]
 
@@ -82,6 +87,28 @@ OUTLIER_RESTART = 5
 #: An outlier is also at least this far (rad) from the prediction, so that a sensor noisier than
 #: configured (noise_rad too small) is not taken for a stream of outliers.
 OUTLIER_FLOOR_RAD = 0.2
+
+
+def _sample_checks(
+    stamps: NDArray[np.int64], angles: list[float], rates: list[float] | None, has_rate: list[bool] | None
+) -> tuple[NDArray[np.int64], NDArray[np.bool_], NDArray[np.bool_]]:
+    """Per sample: the interval since the previous one (0 for the first), whether its values are
+    finite, whether it has a rate."""
+    interval = np.diff(stamps, prepend=stamps[:1])
+    finite = np.isfinite(np.asarray(angles))
+    rated = np.zeros(stamps.size, dtype=bool) if has_rate is None else np.asarray(has_rate, dtype=bool)
+    if rates is not None:
+        finite &= np.isfinite(np.asarray(rates)) | ~rated
+    return interval, finite, rated
+
+
+class BatchUpdate(NamedTuple):
+    """What :meth:`AngleFilter.update_batch` did with N samples."""
+
+    statuses: list[UpdateStatus]
+    states: NDArray[np.float64]  # (N, n): the full state after each sample
+    last_stamps_ns: NDArray[np.int64]  # (N,): the last accepted stamp after each sample, -1 before any
+    restarts: list[int]  # indices of the samples that (re)initialised the filter
 
 
 class AngleFilter:
@@ -185,6 +212,99 @@ class AngleFilter:
             if self._config.estimate_noise:
                 self._observe_noise(angle)
         return status
+
+    def update_batch(
+        self,
+        stamps_ns: Sequence[int] | NDArray[np.int64],
+        angles_rad: Sequence[float] | NDArray[np.float64],
+        rates_rad_s: Sequence[float | None] | None = None,
+    ) -> BatchUpdate:
+        """:meth:`update` for many samples: the same statuses, states and counters, bit for bit.
+
+        Once the covariance has reached its exact floating-point fixed point (regular sampling, no
+        lag window, no online noise estimate), the samples that follow at the same interval, finite
+        and with a rate as the last one had, run through the steady loop of :mod:`.steady`, which
+        does the kernels' float operations without the covariance; every other sample goes
+        through :meth:`update`.
+
+        Returns:
+            Per sample: its status, the full state after it (N, n) (NaN before any accepted
+            sample), the stamp of the last accepted sample after it (N,) (-1: none yet); and the
+            indices of the samples that (re)initialised the filter.
+        """
+        stamp_array = np.asarray(stamps_ns, dtype=np.int64)
+        stamps, angles = stamp_array.tolist(), np.asarray(angles_rad, dtype=np.float64).tolist()
+        count = len(stamps)
+        has_rate = None if rates_rad_s is None else [r is not None for r in rates_rad_s]
+        rates = None if rates_rad_s is None else [math.nan if r is None else float(r) for r in rates_rad_s]
+        statuses: list[UpdateStatus] = []
+        states: list[float] = []  # a list: its extend is the cheapest per sample, converted once at the end
+        lasts = array("q")
+        restarts: list[int] = []
+        run = STEADY_RUN[self._n]
+        nothing = (math.nan,) * self._n
+        checks = None  # per sample: (interval, finite, has a rate), computed once if a steady run starts
+        i = 0
+        while i < count:
+            p_before, last_before = self._p, self._last
+            rate = None if rates is None or not has_rate[i] else rates[i]  # type: ignore[index]
+            status = self.update(stamps[i], angles[i], rate)
+            statuses.append(status)
+            if status is UpdateStatus.REINITIALISED:
+                restarts.append(i)
+            states.extend(self._x or nothing)
+            lasts.append(-1 if self._last is None else self._last)
+            i += 1
+            if status is not UpdateStatus.ACCEPTED or self._p != p_before or i == count:
+                continue
+            gains = self._steady_gains(stamps[i - 1] - last_before, rate is not None)  # type: ignore[operator]
+            if gains is None:
+                continue
+            if checks is None:
+                checks = _sample_checks(stamp_array, angles, rates, has_rate)
+            interval, finite, rated = checks
+            fits = (interval[i:] == gains.dt_ns) & finite[i:] & (rated[i:] == (rate is not None))
+            stop = i + (int(np.argmin(fits)) if not fits.all() else fits.size)
+            stop, x = run(gains, self._x, angles, rates, i, stop, states)
+            if stop > i:
+                taken = stop - i
+                self._x, self._last = x, stamps[stop - 1]
+                self._counts["accepted"] += taken
+                self._dts.extend([gains.dt_ns] * min(taken, _DT_WINDOW))
+                statuses.extend([UpdateStatus.ACCEPTED] * taken)
+                lasts.extend(stamps[i:stop])
+                i = stop
+        return BatchUpdate(
+            statuses,
+            np.array(states, dtype=np.float64).reshape(count, self._n),
+            np.frombuffer(lasts, dtype=np.int64),
+            restarts,
+        )
+
+    def _steady_gains(self, dt_ns: int, with_rate: bool) -> SteadyGains | None:
+        """The fixed point's gains, if the last step (interval ``dt_ns``) left the covariance unchanged
+        and the next steps at that interval would change nothing else (q, r, the lag window)."""
+        dts = self._dts
+        if self._lag_ns or self._config.estimate_noise or self._dt_nominal_ns != dt_ns:
+            return None
+        if len(dts) < _DT_WINDOW or dts.count(dt_ns) != _DT_WINDOW:
+            return None
+        taylor, q = self._model(dt_ns)
+        p_pred = self._predict_cov(self._p, taylor, q)
+        row = FULL[self._n]
+        variance = p_pred[0] + self._r
+        gate_sigma = self._config.outlier_gate_sigma
+        gate = (
+            max(gate_sigma * gate_sigma * variance, OUTLIER_FLOOR_RAD * OUTLIER_FLOOR_RAD)
+            if gate_sigma > 0
+            else math.inf
+        )
+        rate_column, rate_variance = None, 0.0
+        if with_rate:
+            p_mid = self._angle_update(self._x, p_pred, 0.0, self._r)[1]
+            rate_column = tuple(p_mid[k] for k in row[1])
+            rate_variance = p_mid[row[1][1]] + self._r_rate
+        return SteadyGains(dt_ns, taylor, tuple(p_pred[k] for k in row[0]), variance, gate, rate_column, rate_variance)
 
     def _classify(self, stamp: int, angle: float, rate: float | None) -> UpdateStatus:
         if not math.isfinite(angle) or (rate is not None and not math.isfinite(rate)):

@@ -1,29 +1,33 @@
-"""The offline Rauch-Tung-Striebel smoother over a whole record, vectorised.
+"""The offline Rauch-Tung-Striebel smoother over a whole record, vectorised, in bounded memory.
 
 The forward filter is :class:`~.online.AngleFilter`'s (same model, initialisation and q); the
 backward pass is evaluated in the Bryson-Frazier adjoint form ``x_s = x_pred + P_pred lambda``
 (identical means to the classical RTS form, without inverting the badly conditioned predicted
 covariance). Only the covariance recursion runs per sample, in plain floats (:mod:`.kernels`), and
 on regular sampling only until it has converged; the mean passes are linear recursions solved in
-blocks with numpy, over chunks of :data:`CHUNK_SAMPLES` samples (bounded temporaries). Measured:
-1e6 samples in ~2.5 s regular, ~6 s with jittered stamps.
+blocks with numpy (:mod:`.recursions`). The record is processed in blocks of
+:data:`CHUNK_SAMPLES` intervals by checkpointing (:func:`smooth_blocks`), so memory is one block's
+tables whatever the record's length; the process noise may change from interval to interval.
 """
 
 from __future__ import annotations
 
 import itertools
 import math
+import os
+import tempfile
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from typing import BinaryIO
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from kinematic_estimator.core.differentiation.angles import validated_series
 from kinematic_estimator.core.differentiation.config import FilterConfig
-from kinematic_estimator.core.differentiation.kernels import ANGLE_UPDATE, PREDICT_COV, RATE_UPDATE, initial_state
+from kinematic_estimator.core.differentiation.kernels import ANGLE_COV, PREDICT_COV, RATE_UPDATE, initial_state
 from kinematic_estimator.core.differentiation.model import (
     DIAG,
-    FULL,
-    ORDERS,
     PAIRS,
     Q_COEF,
     Q_POWER,
@@ -32,90 +36,33 @@ from kinematic_estimator.core.differentiation.model import (
     unpack,
 )
 from kinematic_estimator.core.differentiation.noise import DIFFERENCE_ORDER, estimate_noise_std
+from kinematic_estimator.core.differentiation.recursions import (
+    backward_adjoints,
+    forward_means,
+    gains,
+    packed_matvec,
+    taylor_table,
+)
 
 __all__ = [
     "CHUNK_SAMPLES",
+    "KEEP_AFTER_STEPS",
+    "KEEP_IN_MEMORY",
+    "QSource",
+    "smooth_blocks",
     "smooth_rts",
 ]
 
-CHUNK_SAMPLES = 1 << 16  # samples per chunk of the offline mean passes
+CHUNK_SAMPLES = 1 << 14  # intervals per block of the offline smoother (its memory: ~1 KiB per interval)
 
 _CONVERGED_TOL = 1e-12  # relative change at which the offline Riccati recursion counts as steady
 
 
-def _linear_recursion(m: NDArray[np.float64], u: NDArray[np.float64], x0: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Solve ``x_j = m_j x_{j-1} + u_j`` for j = 0..L-1 from ``x_{-1} = x0``: m (L, n, n), u (L, n) -> (L, n).
-
-    Vectorised over c = L // b blocks of b ~ sqrt(L) steps (copied block-major so that each step
-    reads contiguous memory): one pass through all blocks at once from zero state, which also
-    yields each block's transition product; a short sequential pass for the block start states;
-    a second pass through all blocks from those. The last L mod b steps run one by one.
-    """
-    size, n = u.shape
-    b = max(1, math.isqrt(size))
-    blocks = size // b
-    whole = blocks * b
-    mb = np.ascontiguousarray(m[:whole].reshape(blocks, b, n, n).swapaxes(0, 1))
-    ub = np.ascontiguousarray(u[:whole].reshape(blocks, b, n).swapaxes(0, 1))
-    local, phi = ub[0].copy(), mb[0].copy()
-    for j in range(1, b):
-        local = np.einsum("cik,ck->ci", mb[j], local) + ub[j]
-        phi = mb[j] @ phi
-    starts = np.empty((blocks, n))
-    state = np.asarray(x0, dtype=np.float64)
-    for c in range(blocks):
-        starts[c] = state
-        state = phi[c] @ state + local[c]
-    out_b = np.empty((b, blocks, n))
-    for j in range(b):
-        starts = np.einsum("cik,ck->ci", mb[j], starts) + ub[j]
-        out_b[j] = starts
-    out = np.empty((size, n))
-    out[:whole] = out_b.swapaxes(0, 1).reshape(whole, n)
-    for j in range(whole, size):
-        state = m[j] @ state + u[j]
-        out[j] = state
-    return out
-
-
-def _taylor_table(dt_s: NDArray[np.float64], order: int) -> NDArray[np.float64]:
-    """``dt^k / k!`` for k = 0..n-1, shape (L, n)."""
-    k = np.arange(order)
-    return dt_s[:, None] ** k / np.array([math.factorial(i) for i in k])
-
-
-def _transition_table(taylor: NDArray[np.float64], order: int) -> NDArray[np.float64]:
-    """Stacked F, shape (L, n, n), from the Taylor table (L, n)."""
-    f = np.zeros((taylor.shape[0], order * order))
-    for i in range(order):
-        f[:, i * (order + 1) : (i + 1) * order] = taylor[:, : order - i]
-    return f.reshape(-1, order, order)
-
-
-def _apply_transition(taylor: NDArray[np.float64], v: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Stacked F v, shape (L, n), with F given by its Taylor table (L, n) and v (L, n)."""
-    order = v.shape[1]
-    out = v.copy()
-    for i in range(order - 1):
-        for k in range(i + 1, order):
-            out[:, i] += taylor[:, k - i] * v[:, k]
-    return out
-
-
-def _packed_matvec(p: NDArray[np.float64], v: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Stacked P v, shape (L, n), for packed symmetric P (L, n(n+1)/2) and v (L, n)."""
-    order = v.shape[1]
-    out = np.zeros_like(v)
-    for i, row in enumerate(FULL[order]):
-        for j, k in enumerate(row):
-            out[:, i] += p[:, k] * v[:, j]
-    return out
-
-
-def _run_ends(dt_ns: NDArray[np.int64]) -> NDArray[np.int64]:
-    """For each interval, the end (exclusive index) of its run of equal intervals."""
-    bounds = np.append(np.flatnonzero(dt_ns[1:] != dt_ns[:-1]) + 1, dt_ns.size)
-    return bounds[np.searchsorted(bounds, np.arange(dt_ns.size), side="right")]
+def _run_ends(keys: NDArray[np.float64]) -> NDArray[np.int64]:
+    """For each interval, the end (exclusive index) of its run of intervals with equal (dt, q) rows."""
+    change = np.any(keys[1:] != keys[:-1], axis=1)
+    bounds = np.append(np.flatnonzero(change) + 1, keys.shape[0])
+    return bounds[np.searchsorted(bounds, np.arange(keys.shape[0]), side="right")]
 
 
 def _converged(new: tuple[float, ...], old: tuple[float, ...], order: int) -> bool:
@@ -127,159 +74,294 @@ def _converged(new: tuple[float, ...], old: tuple[float, ...], order: int) -> bo
 
 def _update_cov(p: tuple[float, ...], r: tuple[float, float | None], order: int) -> tuple[float, ...]:
     """Packed covariance after an angle measurement of variance r[0] (and a rate one of r[1])."""
-    zero = (0.0,) * order
-    p = ANGLE_UPDATE[order](zero, p, 0.0, r[0])[1]
-    return p if r[1] is None else RATE_UPDATE[order](zero, p, 0.0, r[1])[1]
+    p = ANGLE_COV[order](p, r[0])
+    return p if r[1] is None else RATE_UPDATE[order]((0.0,) * order, p, 0.0, r[1])[1]
+
+
+@dataclass(frozen=True)
+class _Riccati:
+    """Where the covariance recursion stands between blocks (so that blocks resume it exactly).
+
+    ``p``: the last updated covariance; ``prev``: the last predicted one; ``compare``: whether the
+    next step may be compared with ``prev`` (not right after a start or a steady run); ``key``: the
+    last interval's (dt, q) row; ``fill``: the fixed point being repeated, while its run lasts.
+    """
+
+    p: tuple[float, ...]
+    prev: tuple[float, ...]
+    compare: bool
+    key: tuple[float, ...] | None
+    fill: tuple[float, ...] | None
+    steps: int = 0  # recursion steps computed so far (not filled)
 
 
 def _riccati(
-    p0: tuple[float, ...],
-    dt_ns: NDArray[np.int64],  # or any key per interval that is equal where dt and q are
+    state: _Riccati,
+    keys: NDArray[np.float64],
     taylor: NDArray[np.float64],
     q: NDArray[np.float64],
     r: tuple[float, float | None],
-) -> NDArray[np.float64]:
-    """Predicted packed covariances (L, n(n+1)/2) of the L samples after the initial one.
+) -> tuple[NDArray[np.float64], _Riccati]:
+    """Predicted packed covariances (L, n(n+1)/2) of a block of L intervals, and the state after it.
 
-    Plain-float recursion (the kernels of :class:`AngleFilter`), reading the tables a chunk at a
-    time. Within a run of equal intervals it stops once converged and repeats the fixed point:
-    regular sampling costs a few thousand steps, not L.
+    Plain-float recursion (the kernels of :class:`AngleFilter`). Within a run of intervals with the
+    same dt and q it stops once converged and repeats the fixed point to the end of the run, also
+    across blocks: regular sampling costs a few thousand steps, not L, and any split of a record
+    into blocks gives the same numbers as the whole.
     """
     order = taylor.shape[1]
     predict = PREDICT_COV[order]
-    dts, ends = dt_ns.tolist(), _run_ends(dt_ns)
-    out = np.empty((len(dts), len(p0)))
+    size = keys.shape[0]
+    out = np.empty((size, len(state.p)))
+    ends = _run_ends(keys)
     rows: list[tuple[float, ...]] = []
     start = i = 0
-    p = prev = p0
-    while i < len(dts):
-        chunk = slice(i, i + 4096)
-        for c, qc in zip(taylor[chunk, 1:].tolist(), q[chunk].tolist(), strict=True):
-            p_pred = predict(p, c, qc)
-            steady = i > start and dts[i] == dts[i - 1] and _converged(p_pred, prev, order)
-            p, prev = _update_cov(p_pred, r, order), p_pred
-            if steady:  # repeat the fixed point to the end of the run, then read the next chunk
-                end = int(ends[i])
-                out[start:i] = np.array(rows).reshape(-1, len(p0))
-                out[i:end] = p_pred
-                rows, start, i = [], end, end
-                break
-            rows.append(p_pred)
-            i += 1
-    out[start:] = np.array(rows).reshape(-1, len(p0))
-    return out
+    p, prev, compare, fill = state.p, state.prev, state.compare, state.fill
+    if fill is not None and tuple(keys[0].tolist()) == state.key:  # a steady run goes on into this block
+        start = i = int(ends[0])
+        out[:i] = fill
+        if i < size:
+            fill, compare = None, False
+    else:
+        fill = None
+    previous_key = list(state.key) if state.key is not None else None
+    steps = 0
+    lists: tuple[list, list, list] = ([], [], [])
+    base = size  # rows [base, base + len(lists[0])) are in the lists (converted a slice at a time)
+    while i < size:
+        if not base <= i < base + len(lists[0]):
+            base = i
+            part = slice(i, i + 1024)
+            lists = (keys[part].tolist(), taylor[part, 1:].tolist(), q[part].tolist())
+        key, coefficients, q_row = lists[0][i - base], lists[1][i - base], lists[2][i - base]
+        p_pred = predict(p, coefficients, q_row)
+        steady = compare and key == previous_key and _converged(p_pred, prev, order)
+        p, prev, compare, previous_key = _update_cov(p_pred, r, order), p_pred, True, key
+        if steady:  # repeat the fixed point to the end of the run
+            end = int(ends[i])
+            out[start:i] = np.array(rows).reshape(-1, len(p))
+            out[i:end] = p_pred
+            rows, start, i, compare = [], end, end, False
+            fill = p_pred if end == size else None
+            continue
+        rows.append(p_pred)
+        i += 1
+        steps += 1
+    out[start:] = np.array(rows).reshape(-1, len(p))
+    return out, _Riccati(p, prev, compare, tuple(keys[-1].tolist()) if size else state.key, fill, state.steps + steps)
 
 
-def _gains(
-    p_pred: NDArray[np.float64], r: tuple[float, float | None]
-) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Kalman gains K (L, n, m) and inverse innovation covariances S^-1 (L, m, m); m = 1 or 2."""
-    order = _ORDER_OF_PACKED[p_pred.shape[1]]
-    col0 = p_pred[:, list(FULL[order][0])]
-    if r[1] is None:
-        s_inv = 1.0 / (col0[:, 0] + r[0])
-        return (col0 * s_inv[:, None])[:, :, None], s_inv[:, None, None]
-    col1 = p_pred[:, list(FULL[order][1])]
-    a, b, d = col0[:, 0] + r[0], col0[:, 1], col1[:, 1] + r[1]
-    s_inv = np.stack((np.stack((d, -b), -1), np.stack((-b, a), -1)), -2) / (a * d - b * b)[:, None, None]
-    return np.stack((col0, col1), axis=2) @ s_inv, s_inv
+class _Segment:
+    """One gap-free segment of M samples, smoothed in blocks of intervals by checkpointing.
 
-
-_ORDER_OF_PACKED = {n * (n + 1) // 2: n for n in ORDERS.values()}
-
-
-def _forward_means(
-    taylor: NDArray[np.float64],
-    gain: NDArray[np.float64],
-    s_inv: NDArray[np.float64],
-    ys: NDArray[np.float64],
-    x0: NDArray[np.float64],
-) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
-    """Forward pass over L samples after a filtered state x0 (n,).
-
-    ``x_filt_k = (I - K_k H) F_k x_filt_{k-1} + K_k y_k``, solved as one linear recursion.
-
-    Returns:
-        predicted means x_pred (L, n), adjoint inputs ``w = H^T S^-1 nu`` (L, n), last x_filt (n,).
+    The forward pass keeps, per block, only where it starts: the covariance recursion's state and
+    the filtered mean (a checkpoint). The backward pass, block by block from the end, recomputes
+    each block's forward quantities from its checkpoint -- the same arithmetic as in the forward
+    pass, so the same numbers -- and runs the adjoint recursion through it. Memory: one block's
+    tables, whatever M.
     """
-    m = ys.shape[1]
-    closed = _transition_table(taylor, x0.size)
-    hf = closed[:, :m, :].copy()
-    for h in range(m):  # (I - K H) F = F - K (H F)
-        closed -= gain[:, :, h, None] * hf[:, None, h, :]
-    x_filt = _linear_recursion(closed, np.einsum("lim,lm->li", gain, ys), x0)
-    x_pred = _apply_transition(taylor, np.concatenate((x0[None], x_filt[:-1])))
-    weights = np.zeros_like(x_pred)
-    weights[:, :m] = np.einsum("lmk,lk->lm", s_inv, ys - x_pred[:, :m])
-    return x_pred, weights, x_filt[-1]
+
+    def __init__(
+        self,
+        t_ns: NDArray[np.int64],
+        y: NDArray[np.float64],
+        rates: NDArray[np.float64] | None,
+        order: int,
+        r: tuple[float, float],
+        q: QSource,
+        first: int,
+        block: int,
+        progress: Callable[[int], None] | None = None,
+    ) -> None:
+        self.t_ns, self.y, self.rates, self.order, self.first, self.block = t_ns, y, rates, order, first, block
+        self.progress = progress
+        self.q = q
+        self.r_used = (r[0], None if rates is None else r[1])
+        self.x0, self.p0 = initial_state(order, float(y[0]), None if rates is None else float(rates[0]), *r)
+        self.intervals = y.size - 1
+
+    def _tables(self, c: slice) -> tuple[NDArray, NDArray, NDArray, NDArray]:
+        """dt (s), Taylor table, Q table and (dt, q) keys of the intervals in ``c``."""
+        dt_ns = self.t_ns[c.start + 1 : c.stop + 1] - self.t_ns[c.start : c.stop]
+        dt_s = dt_ns * 1e-9
+        q = np.asarray(self.q(self.first + c.start, self.first + c.stop), dtype=np.float64)
+        if q.shape != dt_ns.shape or not np.all(np.isfinite(q) & (q >= 0.0)):
+            raise ValueError(f"process noise for intervals {self.first + c.start}..: must be {dt_ns.size} values >= 0")
+        q_table = q[:, None] * np.array(Q_COEF[self.order]) * dt_s[:, None] ** np.array(Q_POWER[self.order])
+        return taylor_table(dt_s, self.order), q_table, np.stack((dt_ns.astype(np.float64), q), axis=1), dt_s
+
+    def _forward(self, c: slice, riccati: _Riccati, x: NDArray[np.float64], p_pred: NDArray | None = None):
+        taylor, q_table, keys, _ = self._tables(c)
+        if p_pred is None:
+            p_pred, riccati = _riccati(riccati, keys, taylor, q_table, self.r_used)
+        gain, s_inv = gains(p_pred, self.r_used)
+        cy = slice(c.start + 1, c.stop + 1)
+        ys = self.y[cy, None] if self.rates is None else np.stack((self.y[cy], self.rates[cy]), axis=1)
+        x_pred, weights, x = forward_means(taylor, gain, s_inv, ys, x)
+        if self.progress is not None:
+            self.progress(c.stop - c.start + (c.start == 0))
+        return (taylor, gain, p_pred, x_pred, weights), riccati, x.copy()  # a copy: not a view of the block
+
+    def blocks(self) -> list[slice]:
+        return [slice(a, min(a + self.block, self.intervals)) for a in range(0, self.intervals, self.block)]
+
+    def smoothed(self) -> Iterator[tuple[int, NDArray[np.float64]]]:
+        """(first sample, smoothed full states) of consecutive pieces of the segment, last piece first."""
+        if self.intervals == 0:
+            if self.progress is not None:
+                self.progress(2)
+            yield 0, np.array([self.x0])
+            return
+        riccati = _Riccati(self.p0, self.p0, False, None, None)
+        x = np.array(self.x0)
+        checkpoints = []
+        kept = _Covariances()
+        for number, c in enumerate(self.blocks()):
+            checkpoints.append((riccati, x))
+            steps = riccati.steps
+            (_taylor, _gain, p_pred, _x_pred, _weights), riccati, x = self._forward(c, riccati, x)
+            if riccati.steps - steps > KEEP_AFTER_STEPS:  # costly to recompute: kept for the backward pass
+                kept.put(number, p_pred)
+        lam = np.zeros(self.order)
+        taylor_after = None  # Taylor row of the first interval after the block (lambda = 0 after the end)
+        blocks = list(enumerate(self.blocks()))
+        for (number, c), (riccati, x) in zip(reversed(blocks), reversed(checkpoints), strict=True):
+            (taylor, gain, p_pred, x_pred, weights), _, _ = self._forward(c, riccati, x, kept.take(number))
+            following = taylor[-1:] if taylor_after is None else taylor_after
+            lam_c = backward_adjoints(np.concatenate((taylor[1:], following)), gain, weights, lam)
+            states = x_pred + packed_matvec(p_pred, lam_c)
+            lam, taylor_after = lam_c[0], taylor[:1]
+            if c.start == 0:
+                dt0 = float(self.t_ns[1] - self.t_ns[0]) * 1e-9
+                lam0 = transition_matrix(dt0, self.order).T @ lam  # the initial sample: no update
+                first = np.array(self.x0) + unpack(np.array(self.p0), self.order) @ lam0
+                yield 0, np.concatenate((first[None], states))
+            else:
+                yield c.start + 1, states
+        kept.close()
 
 
-def _backward_adjoints(
-    taylor_next: NDArray[np.float64],
-    gain: NDArray[np.float64],
-    weights: NDArray[np.float64],
-    lam_after: NDArray[np.float64],
-) -> NDArray[np.float64]:
-    """Adjoints (L, n): ``lambda_k = (F_{k+1} (I - K_k H))^T lambda_{k+1} + w_k``, backwards.
+#: A block whose covariance recursion took more steps than this (irregular sampling) keeps its
+#: predicted covariances from the forward pass for the backward one instead of recomputing them.
+KEEP_AFTER_STEPS = 1024
+#: Bytes of kept covariances held in memory; more go to a temporary file (so memory stays bounded).
+KEEP_IN_MEMORY = 8 << 20
 
-    taylor_next: Taylor table of F_{k+1} (L, n); lam_after: lambda after the last sample (n,).
+
+class _Covariances:
+    """The predicted covariances of the blocks that were costly to compute (irregular sampling),
+    kept from the forward pass for the backward one: the same numbers as recomputing them, in
+    memory up to :data:`KEEP_IN_MEMORY` bytes, beyond that in a temporary file (not in memory)."""
+
+    def __init__(self) -> None:
+        self._held: dict[int, NDArray[np.float64] | tuple[int, tuple[int, int]]] = {}
+        self._bytes = 0
+        self._file: BinaryIO | None = None
+        self._end = 0
+
+    def put(self, number: int, p_pred: NDArray[np.float64]) -> None:
+        if self._bytes + p_pred.nbytes <= KEEP_IN_MEMORY:
+            self._held[number] = p_pred
+            self._bytes += p_pred.nbytes
+            return
+        if self._file is None:
+            self._file = tempfile.TemporaryFile(prefix="smooth_blocks_")  # noqa: SIM115 - closed by close()
+        data = np.ascontiguousarray(p_pred).tobytes()
+        os.pwrite(self._file.fileno(), data, self._end)
+        self._held[number] = (self._end, p_pred.shape)
+        self._end += len(data)
+
+    def take(self, number: int) -> NDArray[np.float64] | None:
+        held = self._held.pop(number, None)
+        if held is None or isinstance(held, np.ndarray):
+            return held
+        offset, shape = held
+        data = os.pread(self._file.fileno(), shape[0] * shape[1] * 8, offset)  # type: ignore[union-attr]
+        return np.frombuffer(data, dtype=np.float64).reshape(shape)
+
+    def close(self) -> None:
+        if self._file is not None:
+            self._file.close()
+
+
+QSource = Callable[[int, int], ArrayLike]
+"""Process-noise density q for the intervals ``start..stop-1`` of a record (interval k: between
+samples k and k + 1), as ``q(start, stop)`` -> (stop - start,) values; asked block by block, and
+again for the same block in the backward pass (it must give the same values)."""
+
+
+def _median_in_place(values: NDArray[np.int64]) -> float:
+    """``float(np.median(values))``, partitioning ``values`` itself instead of a copy."""
+    middle = values.size // 2
+    if values.size % 2:
+        values.partition(middle)
+        return float(values[middle])
+    values.partition((middle - 1, middle))
+    return float((values[middle - 1] + values[middle]) / 2)
+
+
+def _q_source(q: float | ArrayLike | QSource) -> QSource:
+    if callable(q):
+        return q
+    values = np.asarray(q, dtype=np.float64)
+    if values.ndim == 0:
+        return lambda start, stop: np.full(stop - start, float(values))
+    return lambda start, stop: values[start:stop]
+
+
+def smooth_blocks(
+    stamps_ns: ArrayLike,
+    angles_rad: ArrayLike,
+    config: FilterConfig,
+    rates_rad_s: ArrayLike | None = None,
+    process_noise: float | ArrayLike | QSource | None = None,
+    block: int | None = None,
+    progress: Callable[[int], None] | None = None,
+) -> Iterator[tuple[int, NDArray[np.float64]]]:
+    """:func:`smooth_rts` in bounded memory: ``(first sample index, [angle, rate, accel] (B, 3))``
+    for consecutive pieces of the record, **last piece first** (a backward pass yields them so).
+
+    Each gap-free segment is smoothed in blocks of ``block`` intervals (default
+    :data:`CHUNK_SAMPLES`) by checkpointing (the forward pass keeps the filter state at block
+    boundaries only; the backward pass recomputes each block from its checkpoint with the same
+    arithmetic), so memory is one block's tables plus the inputs. The result is :func:`smooth_rts`'s
+    (which is this, collected); another block size changes only the rounding of the vectorised mean
+    recursions (relative differences of order 1e-12).
+
+    Args:
+        process_noise: q (rad^2 s^(1-2n)) per interval: one value, an array of N - 1 (interval k
+            between samples k and k + 1; an interval across a gap is not used), or ``q(start,
+            stop)`` giving them block by block (see :data:`QSource`). None: ``config``'s, from its
+            bandwidth and the median interval.
+
+    Other arguments, and what is raised, as :func:`smooth_rts`.
     """
-    back = _transition_table(taylor_next, weights.shape[1])  # F_{k+1} - (F_{k+1} K_k) H
-    for h in range(gain.shape[2]):
-        back[:, :, h] -= _apply_transition(taylor_next, gain[:, :, h])
-    return _linear_recursion(back.transpose(0, 2, 1)[::-1], weights[::-1], lam_after)[::-1]
-
-
-def _chunks(size: int) -> list[slice]:
-    """Consecutive slices of at most CHUNK_SAMPLES elements covering range(size)."""
-    return [slice(a, min(a + CHUNK_SAMPLES, size)) for a in range(0, size, CHUNK_SAMPLES)]
-
-
-def _smooth_segment(
-    t_ns: NDArray[np.int64],
-    y: NDArray[np.float64],
-    rates: NDArray[np.float64] | None,
-    order: int,
-    r: tuple[float, float],
-    q: float | NDArray[np.float64],
-) -> NDArray[np.float64]:
-    """Smoothed full states (M, n) of one gap-free segment of M samples; q one value or one per interval (M - 1,).
-
-    The mean passes run over chunks of CHUNK_SAMPLES samples (bounded temporaries), carrying the
-    filtered state forwards and the adjoint backwards from chunk to chunk.
-    """
-    x0_t, p0_t = initial_state(order, float(y[0]), None if rates is None else float(rates[0]), *r)
-    out = np.empty((y.size, order))
-    out[0] = x0_t
-    if y.size == 1:
-        return out
-    dt_ns = np.diff(t_ns)
-    taylor = _taylor_table(dt_ns * 1e-9, order)
-    q_table = (
-        np.asarray(q, dtype=np.float64).reshape(-1, 1)
-        * np.array(Q_COEF[order])
-        * (dt_ns * 1e-9)[:, None] ** np.array(Q_POWER[order])
-    )
-    r_used = (r[0], None if rates is None else r[1])
-    runs = dt_ns  # the covariance repeats its fixed point only along intervals of equal dt and q
-    if np.ndim(q) == 1:
-        pairs = np.stack((dt_ns, np.asarray(q, dtype=np.float64).view(np.int64)), axis=1)
-        runs = np.unique(pairs, axis=0, return_inverse=True)[1].reshape(-1).astype(np.int64)
-    p_pred = _riccati(p0_t, runs, taylor, q_table, r_used)
-    gain, s_inv = _gains(p_pred, r_used)
-    ys = y[1:, None] if rates is None else np.stack((y[1:], rates[1:]), axis=1)
-    x_pred, weights, x = np.empty_like(taylor), np.empty_like(taylor), np.array(x0_t)
-    for c in _chunks(dt_ns.size):
-        x_pred[c], weights[c], x = _forward_means(taylor[c], gain[c], s_inv[c], ys[c], x)
-    taylor_next = np.concatenate((taylor[1:], taylor[-1:]))  # the last row meets lambda = 0
-    lam = np.zeros(order)
-    for c in reversed(_chunks(dt_ns.size)):
-        lam_c = _backward_adjoints(taylor_next[c], gain[c], weights[c], lam)
-        out[c.start + 1 : c.stop + 1] = x_pred[c] + _packed_matvec(p_pred[c], lam_c)
-        lam = lam_c[0]
-    lam0 = transition_matrix(float(dt_ns[0]) * 1e-9, order).T @ lam  # the initial sample: no update
-    out[0] += unpack(np.array(p0_t), order) @ lam0
-    return out
+    t, y, rates = validated_series(stamps_ns, angles_rad, rates_rad_s)
+    order = config.order
+    gap_ns = round(config.gap_s * 1e9)
+    noise = config.noise_rad
+    if (config.estimate_noise or noise is None) and y.size >= DIFFERENCE_ORDER + 2:
+        noise = max(estimate_noise_std(y), 1e-6 * (noise or 1e-3))
+    noise = noise if noise is not None else 1e-3
+    steps = np.diff(t)
+    gaps = np.flatnonzero(steps > gap_ns)
+    if process_noise is None and config.bandwidth_hz is None:
+        raise ValueError("smooth_rts needs a bandwidth or a process noise: auto tuning is smooth_record's")
+    if process_noise is None:
+        inside = steps[steps <= gap_ns] if gaps.size else steps
+        dt_nominal = _median_in_place(inside) * 1e-9 if inside.size else 1.0
+        process_noise = process_noise_density(noise, dt_nominal, config.bandwidth_hz, order)
+        del inside
+    del steps  # not kept while the blocks run: memory is the inputs and one block
+    q = _q_source(process_noise)
+    r = (noise**2, config.rate_noise_rad_s**2)
+    bounds = np.concatenate(([0], gaps + 1, [y.size])).tolist()
+    size = CHUNK_SAMPLES if block is None else block
+    for a, b in reversed(list(itertools.pairwise(bounds))):
+        seg_rates = None if rates is None else rates[a:b]
+        segment = _Segment(t[a:b], y[a:b], seg_rates, order, r, q, a, size, progress)
+        for first, states in segment.smoothed():
+            yield a + first, states[:, :3]
 
 
 def smooth_rts(
@@ -287,7 +369,7 @@ def smooth_rts(
     angles_rad: ArrayLike,
     config: FilterConfig,
     rates_rad_s: ArrayLike | None = None,
-    process_noise: float | ArrayLike | None = None,
+    process_noise: float | ArrayLike | QSource | None = None,
 ) -> NDArray[np.float64]:
     """Offline (non-causal) Rauch-Tung-Striebel smoother on the model of ``config``.
 
@@ -297,47 +379,31 @@ def smooth_rts(
     are smoothed independently. Angles are unwrapped first (each step into (-pi, pi]). The
     smoother is best with about 0.6x the causal filter's bandwidth (on the reference signal of the
     tuning notes, ``docs/filter_tuning.md``: 3 - 4 Hz, where the default 6 Hz suits the causal filter).
+    ``process_noise`` replaces that q by one chosen from the data, per interval if need be (see
+    :func:`smooth_blocks`, which computes this in bounded memory).
 
-    Vectorised (:func:`_linear_recursion`, in chunks of 65536 samples); only the covariance
-    recursion runs per sample in plain floats, and on regular sampling only until it has
-    converged. Measured: 1e6 samples in ~2.5 s regular, ~6 s with jittered stamps.
+    Vectorised (:mod:`.recursions`, in blocks of :data:`CHUNK_SAMPLES` intervals); only the
+    covariance recursion runs per sample in plain floats, on regular sampling only until it has
+    converged (the constant-gain rest is one matrix recursion). Measured on a loaded 2-core machine:
+    1e6 samples in ~1.8 s regular, ~10 s with jittered stamps (where the recursion runs for every
+    interval).
 
     Args:
         stamps_ns: strictly increasing stamps (N,), integer ns.
         angles_rad: measured angles (N,), rad.
         config: model and tuning (``fixed_lag_s`` is ignored).
         rates_rad_s: optional measured rates (N,), rad/s, noise ``config.rate_noise_rad_s``.
-        process_noise: q (rad^2 s^(1-2n)) to use instead of the one from ``config``: one value, or
-            one per interval (N - 1,) -- interval k ends at sample k + 1 (the self-tuning
-            smoother's choice, :mod:`.tuning`).
+        process_noise: q per interval (see :func:`smooth_blocks`); None: from ``config``.
 
     Returns:
         ``[angle, rate, accel]`` per sample, shape (N, 3).
 
     Raises:
         ValueError: non-increasing stamps or non-finite values (naming the first bad index), or
-            mismatched shapes.
+            mismatched shapes; a process noise that is not finite and >= 0 per interval.
     """
-    t, y, rates = validated_series(stamps_ns, angles_rad, rates_rad_s)
-    order = config.order
-    gap_ns = round(config.gap_s * 1e9)
-    steps = np.diff(t)
-    inside = steps[steps <= gap_ns]
-    dt_nominal = float(np.median(inside)) * 1e-9 if inside.size else 1.0
-    noise = config.noise_rad if config.noise_rad is not None else 1e-3
-    if (config.estimate_noise or config.noise_rad is None) and y.size >= DIFFERENCE_ORDER + 2:
-        noise = max(estimate_noise_std(y), 1e-6 * noise)
-    if process_noise is None:
-        if config.bandwidth_hz is None:
-            raise ValueError("smooth_rts needs a bandwidth or process_noise: use the tuning module for auto")
-        q = process_noise_density(noise, dt_nominal, config.bandwidth_hz, order)
-    else:
-        q = np.broadcast_to(np.asarray(process_noise, dtype=np.float64), (max(y.size - 1, 0),))
-    r = (noise**2, config.rate_noise_rad_s**2)
-    bounds = np.concatenate(([0], np.flatnonzero(steps > gap_ns) + 1, [y.size]))
-    out = np.empty((y.size, 3))
-    for a, b in itertools.pairwise(bounds.tolist()):
-        seg_rates = None if rates is None else rates[a:b]
-        seg_q = q if np.ndim(q) == 0 else q[a : max(a, b - 1)]
-        out[a:b] = _smooth_segment(t[a:b], y[a:b], seg_rates, order, r, seg_q)[:, :3]
+    pieces = list(smooth_blocks(stamps_ns, angles_rad, config, rates_rad_s, process_noise))
+    out = np.empty((sum(p.shape[0] for _, p in pieces), 3))
+    for first, states in pieces:
+        out[first : first + states.shape[0]] = states
     return out

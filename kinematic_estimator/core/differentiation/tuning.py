@@ -31,7 +31,9 @@ rho is raised towards 1 over the last few time constants (``exp(-2 pi f (t_end -
 Measurement noise: ``noise_rad``, or (None) the bank's estimate from its innovations (median over
 the record of the exponentially averaged estimate).
 
-Cost: one bank pass (~7 us per sample) and 13 smoother passes over the record.
+Cost: one bank pass (~7 us per sample) and 13 smoother passes over the record (then the two
+smoothers themselves, run by the caller: :func:`smooth_record`, or ``msg_tools estimate`` in
+bounded memory).
 """
 
 from __future__ import annotations
@@ -48,7 +50,7 @@ from kinematic_estimator.core.differentiation.angles import validated_series
 from kinematic_estimator.core.differentiation.auto import START_BANDWIDTH_HZ, START_S, START_SAMPLES
 from kinematic_estimator.core.differentiation.bank import BandwidthBank, BankSettings
 from kinematic_estimator.core.differentiation.config import AUTO, FilterConfig
-from kinematic_estimator.core.differentiation.model import ORDERS
+from kinematic_estimator.core.differentiation.model import ORDERS, process_noise_density
 from kinematic_estimator.core.differentiation.noise import estimate_noise_std
 from kinematic_estimator.core.differentiation.smoother import smooth_rts
 from kinematic_estimator.core.differentiation.steady_state import steady_state, transfer_functions
@@ -68,25 +70,29 @@ END_TIME_CONSTANTS = 3.0  # rho -> 1 over this many 1 / (2 pi f) before the end
 EDGE_S = 0.5  # the risk is averaged without this much at either end
 OFFLINE_BLOCK_S = 0.02  # the bank's posterior blocks (memory: members x samples / block)
 _FALLBACK_RATIO = 0.7  # rho for records too short to estimate it
+_RISK_SAMPLES = 20_000  # samples the risk is averaged over (a subsample of long records: memory)
 _OMEGA = np.geomspace(1e-6, math.pi, 400)  # rad per sample: the noise gains' quadrature points
 _TABLE_POINTS = 80  # log-bandwidth grid of the noise-gain tables
 
 
 @dataclass(frozen=True)
 class RecordTuning:
-    """What :func:`tune_record` chose for one record (all segments).
+    """What :func:`tune_record` chose for one record (all its segments).
 
     Attributes:
         model: the smoother's model.
         noise_rad: the measurement noise used (rad).
-        rate_bandwidth_hz: bandwidth per interval (N - 1,) of the smoother giving angle and rate.
-        accel_bandwidth_hz: the same for the smoother giving the acceleration.
-        ratios: (rate rho, acceleration rho) per segment.
+        rate_process_noise: q per interval (N - 1,) of the smoother giving angle and rate.
+        accel_process_noise: q per interval (N - 1,) of the smoother giving the acceleration.
+        rate_bandwidth_hz, accel_bandwidth_hz: the bandwidths those q stand for (N - 1,).
+        ratios: (rate rho, acceleration rho) per tuned segment.
         likelihood_bandwidth_hz: the track f(t) per interval (N - 1,) (step 1).
     """
 
     model: str
     noise_rad: float
+    rate_process_noise: NDArray[np.float64]
+    accel_process_noise: NDArray[np.float64]
     rate_bandwidth_hz: NDArray[np.float64]
     accel_bandwidth_hz: NDArray[np.float64]
     ratios: tuple[tuple[float, float], ...]
@@ -98,6 +104,12 @@ class RecordTuning:
         if self.rate_bandwidth_hz.size == 0:
             return (math.nan, math.nan)
         return float(np.median(self.rate_bandwidth_hz)), float(np.median(self.accel_bandwidth_hz))
+
+    def smoother_config(self, config: FilterConfig) -> FilterConfig:
+        """``config`` with the chosen model and noise (the q come per interval from this tuning)."""
+        return dataclasses.replace(
+            config, model=self.model, noise_rad=min(max(self.noise_rad, 1e-9), 1.0), bandwidth_hz=START_BANDWIDTH_HZ
+        )
 
 
 def _segments(t_ns: NDArray[np.int64], gap_s: float) -> list[tuple[int, int]]:
@@ -198,55 +210,49 @@ def _q_of(log_bw: NDArray[np.float64], variance: float, dt_s: float, order: int)
     return variance * dt_s * (math.tau * cutoff) ** (2 * order)
 
 
-def tune_record(
-    stamps_ns: ArrayLike, angles_rad: ArrayLike, config: FilterConfig
-) -> tuple[RecordTuning, NDArray[np.float64]]:
-    """Tune and run the offline smoother on one channel (module doc).
-
-    Returns:
-        (what was chosen, ``[angle, rate, accel]`` per sample (N, 3)).
-    """
+def tune_record(stamps_ns: ArrayLike, angles_rad: ArrayLike, config: FilterConfig) -> RecordTuning:
+    """Choose the offline smoother's model, noise and process noise per interval for one channel
+    (module doc). Memory: the bank's block posteriors (members x samples / 20 ms) and the
+    candidates' rates and accelerations at every ``_RISK_STRIDE``-th sample."""
     t, y, _ = validated_series(stamps_ns, angles_rad, None)
     order = ORDERS[config.model] if config.model != AUTO else ORDERS["constant_jerk"]
     model = next(m for m, n in ORDERS.items() if n == order)
     settings = BankSettings(
-        orders=(order,) if config.model != AUTO or config.bandwidth_hz is not None else config.orders,
+        orders=(order,),
         min_hz=config.auto_min_hz,
         max_hz=config.auto_max_hz,
         hazard_per_s=config.auto_hazard_per_s,
         block_s=OFFLINE_BLOCK_S,
     )
-    out = np.empty((y.size, 3))
-    rate_bw = np.empty(max(y.size - 1, 0))
-    accel_bw = np.empty_like(rate_bw)
-    track_bw = np.empty_like(rate_bw)
+    intervals = max(y.size - 1, 0)
+    rate_q, accel_q = np.zeros(intervals), np.zeros(intervals)
+    rate_bw, accel_bw, track_bw = np.empty(intervals), np.empty(intervals), np.empty(intervals)
     ratios: list[tuple[float, float]] = []
     variances: list[float] = []
     for a, b in _segments(t, config.gap_s):
-        seg_t, seg_y = t[a:b], y[a:b]
-        fixed = dataclasses.replace(config, model=model, bandwidth_hz=START_BANDWIDTH_HZ)
+        seg_t, seg_y, seg = t[a:b], y[a:b], slice(a, max(a, b - 1))
+        dt_s = float(np.median(np.diff(seg_t))) * 1e-9 if b - a > 1 else 1.0
         if seg_y.size < 2 * START_SAMPLES or config.bandwidth_hz is not None:
             noise = config.noise_rad or (estimate_noise_std(seg_y) if seg_y.size >= 5 else 1e-3)
             bw = config.bandwidth_hz or START_BANDWIDTH_HZ
-            fixed = dataclasses.replace(fixed, bandwidth_hz=bw, noise_rad=max(noise, 1e-7))
-            out[a:b] = smooth_rts(seg_t, seg_y, fixed)
-            rate_bw[a : max(a, b - 1)] = accel_bw[a : max(a, b - 1)] = track_bw[a : max(a, b - 1)] = bw
-            variances.append(fixed.noise_rad**2)
+            rate_q[seg] = accel_q[seg] = process_noise_density(max(noise, 1e-7), dt_s, bw, order)
+            rate_bw[seg] = accel_bw[seg] = track_bw[seg] = bw
+            variances.append(max(noise, 1e-7) ** 2)
             continue
         log_track, variance = _track(seg_t, seg_y, settings, order, config.noise_rad)
         variances.append(variance)
-        noise = math.sqrt(variance)
-        fixed = dataclasses.replace(fixed, noise_rad=min(max(noise, 1e-9), 1.0))
-        dt_s = float(np.median(np.diff(seg_t))) * 1e-9
-        ratio, smoothed = _choose(seg_t, seg_y, log_track, fixed, order, variance, dt_s)
-        out[a:b] = smoothed
+        segment_config = dataclasses.replace(
+            config, model=model, bandwidth_hz=START_BANDWIDTH_HZ, noise_rad=min(max(math.sqrt(variance), 1e-9), 1.0)
+        )
+        ratio = _choose(seg_t, seg_y, log_track, segment_config, order, variance, dt_s)
         ratios.append(ratio)
-        seg = slice(a, max(a, b - 1))
-        rate_bw[seg] = np.exp(_ramped(log_track, ratio[0], seg_t)[1:])
-        accel_bw[seg] = np.exp(_ramped(log_track, ratio[1], seg_t)[1:])
+        for k, (q_out, bw_out) in enumerate(((rate_q, rate_bw), (accel_q, accel_bw))):
+            log_bw = _ramped(log_track, ratio[k], seg_t)
+            q_out[seg] = _q_of(log_bw, variance, dt_s, order)
+            bw_out[seg] = np.exp(log_bw[1:])
         track_bw[seg] = np.exp(log_track[1:])
     noise_rad = math.sqrt(float(np.median(variances))) if variances else math.nan
-    return RecordTuning(model, noise_rad, rate_bw, accel_bw, tuple(ratios), track_bw), out
+    return RecordTuning(model, noise_rad, rate_q, accel_q, rate_bw, accel_bw, tuple(ratios), track_bw)
 
 
 def _choose(
@@ -257,20 +263,23 @@ def _choose(
     order: int,
     variance: float,
     dt_s: float,
-) -> tuple[tuple[float, float], NDArray[np.float64]]:
-    """((rate rho, accel rho), smoothed [angle, rate, accel]) of one segment (module doc, step 2)."""
+) -> tuple[float, float]:
+    """(rate rho, accel rho) of one segment (module doc, step 2)."""
     duration_s = (t_ns[-1] - t_ns[0]) * 1e-9
+    if duration_s < 4.0 * EDGE_S:
+        return (_FALLBACK_RATIO, _FALLBACK_RATIO)
     span = (log_track.min() + math.log(min(RATIOS)) - 0.2, log_track.max() + math.log(PILOT_FACTOR * max(RATIOS)) + 0.2)
     gains = _NoiseGains(order, dt_s, span, variance)
+    t_s = (t_ns - t_ns[0]) * 1e-9
+    inside = np.flatnonzero((t_s >= EDGE_S) & (t_s <= duration_s - EDGE_S))
+    inside = inside[:: max(1, inside.size // _RISK_SAMPLES)]  # the risk's average on a subsample
 
     def run(ratio: float) -> NDArray[np.float64]:
-        return smooth_rts(t_ns, y, config, process_noise=_q_of(_ramped(log_track, ratio, t_ns), variance, dt_s, order))
+        """Rate and acceleration (K, 2) of the smoother along rho f(t), at the risk's samples."""
+        q = _q_of(_ramped(log_track, ratio, t_ns), variance, dt_s, order)
+        return smooth_rts(t_ns, y, config, process_noise=q)[inside, 1:3]
 
     candidates = {ratio: run(ratio) for ratio in RATIOS}
-    if duration_s < 4.0 * EDGE_S:
-        return (_FALLBACK_RATIO, _FALLBACK_RATIO), _combine(candidates, _FALLBACK_RATIO, _FALLBACK_RATIO)
-    t_s = (t_ns - t_ns[0]) * 1e-9
-    inside = (t_s >= EDGE_S) & (t_s <= duration_s - EDGE_S)
     chosen = [1.0, 1.0]
     for _ in range(PILOT_ROUNDS):
         pilot_ratio = PILOT_FACTOR * chosen[1]
@@ -279,17 +288,9 @@ def _choose(
             risks = []
             for ratio, x in candidates.items():
                 correction = gains.correction(log_track[inside] + math.log(ratio), math.log(pilot_ratio / ratio), k)
-                risks.append(float(np.mean((x[inside, k] - pilot[inside, k]) ** 2 + correction)))
+                risks.append(float(np.mean((x[:, k - 1] - pilot[:, k - 1]) ** 2 + correction)))
             chosen[k - 1] = RATIOS[int(np.argmin(risks))]
-    return (chosen[0], chosen[1]), _combine(candidates, chosen[0], chosen[1])
-
-
-def _combine(
-    candidates: dict[float, NDArray[np.float64]], rate_ratio: float, accel_ratio: float
-) -> NDArray[np.float64]:
-    out = candidates[rate_ratio].copy()
-    out[:, 2] = candidates[accel_ratio][:, 2]
-    return out
+    return chosen[0], chosen[1]
 
 
 def smooth_record(
@@ -297,10 +298,13 @@ def smooth_record(
 ) -> tuple[NDArray[np.float64], RecordTuning | None]:
     """The offline smoother ``config`` asks for: ``[angle, rate, accel]`` (N, 3), and what was
     chosen (None when nothing was: fixed model, bandwidth and noise -> :func:`~.smoother.smooth_rts`)."""
-    if config.self_tuning or config.noise_rad is None:
-        tuning, states = tune_record(stamps_ns, angles_rad, config)
-        return states, tuning
-    return smooth_rts(stamps_ns, angles_rad, config), None
+    if not (config.self_tuning or config.noise_rad is None):
+        return smooth_rts(stamps_ns, angles_rad, config), None
+    tuning = tune_record(stamps_ns, angles_rad, config)
+    fixed = tuning.smoother_config(config)
+    states = smooth_rts(stamps_ns, angles_rad, fixed, process_noise=tuning.rate_process_noise)
+    states[:, 2] = smooth_rts(stamps_ns, angles_rad, fixed, process_noise=tuning.accel_process_noise)[:, 2]
+    return states, tuning
 
 
 def describe_record_tuning(tuning: RecordTuning | None, config: FilterConfig) -> str:
