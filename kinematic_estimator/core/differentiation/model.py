@@ -106,12 +106,55 @@ _INV_FACTORIAL = tuple(1.0 / math.factorial(k) for k in range(8))
 
 
 def discretise(dt_s: float, order: int, q_coef: tuple[float, ...]) -> tuple[tuple[float, ...], tuple[float, ...]]:
-    """(Taylor coefficients of F, packed Q) for an interval dt_s (s); ``q_coef = q * Q_COEF[order]``."""
+    """(Taylor coefficients of F, packed Q) for an interval dt_s (s); ``q_coef = q * Q_COEF[order]``.
+
+    Powers of dt by repeated multiplication; orders 3 and 4 written out (the online filter calls this
+    for every new interval: with jittered stamps, every sample), the same operations either way.
+    """
+    if order == 4:
+        return _discretise4(dt_s, q_coef)
+    if order == 3:
+        return _discretise3(dt_s, q_coef)
     powers = [1.0]
     for _ in range(2 * order - 1):
         powers.append(powers[-1] * dt_s)
     taylor = tuple([powers[k] * _INV_FACTORIAL[k] for k in range(1, order)])
     return taylor, tuple([c * powers[k] for c, k in zip(q_coef, Q_POWER[order], strict=True)])
+
+
+def _discretise4(dt: float, q: tuple[float, ...]) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    d1 = 1.0 * dt
+    d2 = d1 * dt
+    d3 = d2 * dt
+    d4 = d3 * dt
+    d5 = d4 * dt
+    d6 = d5 * dt
+    d7 = d6 * dt
+    f1, f2, f3 = _INV_FACTORIAL[1], _INV_FACTORIAL[2], _INV_FACTORIAL[3]
+    q00, q01, q02, q03, q11, q12, q13, q22, q23, q33 = q  # Q_POWER[4]: 7 6 5 4 5 4 3 3 2 1
+    return (d1 * f1, d2 * f2, d3 * f3), (
+        q00 * d7,
+        q01 * d6,
+        q02 * d5,
+        q03 * d4,
+        q11 * d5,
+        q12 * d4,
+        q13 * d3,
+        q22 * d3,
+        q23 * d2,
+        q33 * d1,
+    )
+
+
+def _discretise3(dt: float, q: tuple[float, ...]) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    d1 = 1.0 * dt
+    d2 = d1 * dt
+    d3 = d2 * dt
+    d4 = d3 * dt
+    d5 = d4 * dt
+    f1, f2 = _INV_FACTORIAL[1], _INV_FACTORIAL[2]
+    q00, q01, q02, q11, q12, q22 = q  # Q_POWER[3]: 5 4 3 3 2 1
+    return (d1 * f1, d2 * f2), (q00 * d5, q01 * d4, q02 * d3, q11 * d3, q12 * d2, q22 * d1)
 
 
 def _q_packed(dt_s: float, order: int, q: float) -> tuple[float, ...]:

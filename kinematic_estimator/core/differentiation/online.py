@@ -17,7 +17,7 @@ import math
 import operator
 from array import array
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import MutableSequence, Sequence
 from typing import NamedTuple
 
 import numpy as np
@@ -241,25 +241,37 @@ class AngleFilter:
         nothing = (math.nan,) * self._n
         checks = None  # per sample: (interval, finite, has a rate), computed once if a steady run starts
         i = 0
+        varying = not (self._lag_ns or self._config.estimate_noise)
         while i < count:
-            p_before, last_before = self._p, self._last
-            rate = None if rates is None or not has_rate[i] else rates[i]  # type: ignore[index]
-            status = self.update(stamps[i], angles[i], rate)
-            statuses.append(status)
-            if status is UpdateStatus.REINITIALISED:
-                restarts.append(i)
-            states.extend(self._x or nothing)
-            lasts.append(-1 if self._last is None else self._last)
-            i += 1
-            if status is not UpdateStatus.ACCEPTED or self._p != p_before or i == count:
-                continue
-            gains = self._steady_gains(stamps[i - 1] - last_before, rate is not None)  # type: ignore[operator]
-            if gains is None:
+            steady_from: tuple[int, bool] | None = None  # (interval, rated) of a step that left P unchanged
+            if varying and self._q_coef and self._last is not None:  # step by step, without update()'s calls
+                if checks is None:
+                    checks = _sample_checks(stamp_array, angles, rates, has_rate)
+                i, steady_from = self._run_varying(
+                    stamps, angles, rates, has_rate, checks[1], i, statuses, states, lasts
+                )
+            if steady_from is None:
+                if i == count:
+                    break
+                p_before, last_before = self._p, self._last
+                rate = None if rates is None or not has_rate[i] else rates[i]  # type: ignore[index]
+                status = self.update(stamps[i], angles[i], rate)
+                statuses.append(status)
+                if status is UpdateStatus.REINITIALISED:
+                    restarts.append(i)
+                states.extend(self._x or nothing)
+                lasts.append(-1 if self._last is None else self._last)
+                i += 1
+                if status is not UpdateStatus.ACCEPTED or self._p != p_before:
+                    continue
+                steady_from = (stamps[i - 1] - last_before, rate is not None)  # type: ignore[operator]
+            gains = self._steady_gains(*steady_from)
+            if gains is None or i == count:
                 continue
             if checks is None:
                 checks = _sample_checks(stamp_array, angles, rates, has_rate)
             interval, finite, rated = checks
-            fits = (interval[i:] == gains.dt_ns) & finite[i:] & (rated[i:] == (rate is not None))
+            fits = (interval[i:] == gains.dt_ns) & finite[i:] & (rated[i:] == steady_from[1])
             stop = i + (int(np.argmin(fits)) if not fits.all() else fits.size)
             stop, x = run(gains, self._x, angles, rates, i, stop, states)
             if stop > i:
@@ -276,6 +288,69 @@ class AngleFilter:
             np.frombuffer(lasts, dtype=np.int64),
             restarts,
         )
+
+    def _run_varying(
+        self,
+        stamps: list[int],
+        angles: list[float],
+        rates: list[float] | None,
+        has_rate: list[bool] | None,
+        finite: NDArray[np.bool_],
+        start: int,
+        statuses: list[UpdateStatus],
+        states: list[float],
+        lasts: MutableSequence[int],
+    ) -> tuple[int, tuple[int, bool] | None]:
+        """:meth:`update` of the samples from ``start`` that are accepted as they come (finite, after
+        the last one within the gap, inside the gate), with its float operations but without its
+        calls (no lag window, no online noise estimate). The covariance is computed for every
+        sample, as the intervals differ (irregular sampling), until a step leaves it unchanged:
+        then the steady loop may take over. Returns where it stopped, and that step's (interval,
+        rated) if it stopped for that reason."""
+        n, gap = self._n, self._gap_ns
+        predict_mean, predict_cov = self._predict_mean, self._predict_cov
+        angle_update, rate_update = self._angle_update, self._rate_update
+        r, r_rate, counts = self._r, self._r_rate, self._counts
+        gate_sigma = self._config.outlier_gate_sigma
+        gate2, floor2 = gate_sigma * gate_sigma, OUTLIER_FLOOR_RAD * OUTLIER_FLOOR_RAD
+        tau, pi, ceil = math.tau, math.pi, math.ceil
+        accepted = UpdateStatus.ACCEPTED
+        x, p, last = self._x, self._p, self._last
+        i, count = start, len(stamps)
+        while i < count:
+            stamp, angle = stamps[i], angles[i]
+            dt_ns = stamp - last  # type: ignore[operator]
+            if not (0 < dt_ns <= gap and finite[i]):
+                break
+            q_coef = self._q_coef
+            taylor, q = discretise(dt_ns * 1e-9, n, q_coef)  # what _model returns (its cache holds the same)
+            x_pred, p_pred = predict_mean(x, taylor), predict_cov(p, taylor, q)
+            if gate_sigma > 0.0:
+                d = angle - x_pred[0]
+                innovation = d - tau * ceil((d - pi) / tau)
+                if innovation * innovation > max(gate2 * (p_pred[0] + r), floor2):
+                    break  # an outlier: update() counts it
+            counts["accepted"] += 1
+            self._outliers_in_row = 0
+            self._note_interval(dt_ns)
+            if self._q_coef is not q_coef:  # q moved with the nominal dt: predict with the new one
+                taylor, q = discretise(dt_ns * 1e-9, n, self._q_coef)
+                x_pred, p_pred = predict_mean(x, taylor), predict_cov(p, taylor, q)
+            d = angle - x_pred[0]
+            before = p
+            x, p, _first = angle_update(x_pred, p_pred, d - tau * ceil((d - pi) / tau), r)
+            rated = has_rate is not None and has_rate[i]
+            if rated:
+                x, p, _second = rate_update(x, p, rates[i] - x[1], r_rate)  # type: ignore[index]
+            last = stamp
+            self._x, self._p, self._last = x, p, last
+            statuses.append(accepted)
+            states.extend(x)
+            lasts.append(stamp)
+            i += 1
+            if p == before:  # the covariance sits at its fixed point: the steady loop may take over
+                return i, (dt_ns, rated)
+        return i, None
 
     def _steady_gains(self, dt_ns: int, with_rate: bool) -> SteadyGains | None:
         """The fixed point's gains, if the last step (interval ``dt_ns``) left the covariance unchanged
