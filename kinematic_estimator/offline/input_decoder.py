@@ -13,6 +13,7 @@ values, and the same rejections by reason (``zero_stamp``, ``empty_position``,
 
 from __future__ import annotations
 
+import collections
 import math
 from dataclasses import dataclass
 
@@ -92,24 +93,24 @@ class InputDecoder:
         value, second = np.full(count, np.nan), np.full(count, np.nan)
         has_second = np.zeros(count, dtype=bool)
         reason = np.full(count, "", dtype=object)
-        for topic_index in np.unique(batch.topic).tolist():
+        for topic_index in np.flatnonzero(np.bincount(batch.topic)).tolist():  # (np.unique imports numpy.ma)
             name = batch.topics[topic_index]
             this_kind = self._kinds[name]
             of_topic = np.flatnonzero(batch.topic == topic_index)
             kind[of_topic] = this_kind
-            for size in np.unique(batch.size[of_topic]).tolist():
+            for size in sorted(set(batch.size[of_topic].tolist())):
                 at = of_topic[batch.size[of_topic] == size]
                 self._decode_group(batch, name, this_kind, at, int(size), (stamp, value, second, has_second, reason))
         keep = reason == ""
         tactile = kind != OFFSET
-        names, counts = np.unique(reason[~keep].astype(str), return_counts=True)
+        rejected = collections.Counter(reason[~keep].tolist())
         return DecodedInputs(
             kind[keep],
             stamp[keep],
             value[keep],
             second[keep],
             has_second[keep],
-            dict(zip(names.tolist(), counts.tolist(), strict=True)),
+            dict(rejected),
             int(np.count_nonzero(tactile)),
         )
 
