@@ -2,8 +2,9 @@
 
 The reference is what :class:`msg_tools.bag.BagReader` reads from the same bag: the probe receives
 the serialised bytes the node publishes (``raw=True``), so content and order are compared byte for
-byte, and its receipt times (monotonic clock, taken in the subscription callback) are compared
-with the recorded log times. The main fixture is ``talker``, recorded by rosbag2 itself; another
+byte, and the times the node published them (the writer's source timestamp DDS delivers with each
+message: what the replay's schedule decides, not when a busy test process got round to it) are
+compared with the recorded log times. The main fixture is ``talker``, recorded by rosbag2 itself; another
 bag is written by rosbags, an implementation independent of ours.
 """
 
@@ -44,7 +45,7 @@ TIMING_MAX_TOLERANCE_S = 0.050
 
 
 class Arrivals:
-    """Every message on one topic as received (serialised bytes), with its monotonic receipt time."""
+    """Every message on one topic as received (serialised bytes), with the time it was published (ns)."""
 
     def __init__(self, probe: Probe, msg_type: type, topic: str) -> None:
         self.msg_type = msg_type
@@ -52,8 +53,8 @@ class Arrivals:
         self.times_ns: list[int] = []
         probe.node.create_subscription(msg_type, topic, self._on_message, 10000, raw=True)
 
-    def _on_message(self, data: bytes) -> None:
-        self.times_ns.append(time.monotonic_ns())
+    def _on_message(self, data: bytes, info: dict) -> None:
+        self.times_ns.append(info["source_timestamp"])  # the writer's clock at publish
         self.data.append(bytes(data))
 
     def decoded(self) -> list:
@@ -129,7 +130,7 @@ def deserialize_all(data: list[bytes]) -> list[Log]:
 
 
 def timing_errors_s(received_ns: list[int], log_times_ns: list[int], rate: float) -> list[float]:
-    """|inter-arrival gap - recorded gap / rate| of consecutive messages, in seconds."""
+    """|gap between publications - recorded gap / rate| of consecutive messages, in seconds."""
     assert len(received_ns) == len(log_times_ns)
     pairs = zip(itertools.pairwise(received_ns), itertools.pairwise(log_times_ns), strict=False)
     return [abs((r1 - r0) - (l1 - l0) / rate) * 1e-9 for (r0, r1), (l0, l1) in pairs]
