@@ -3,8 +3,10 @@
 Its own subcommands are generic::
 
     msg_tools info BAG
-    msg_tools echo BAG|TOPIC [--topic T] [--field a.b] [--csv] [--once]
+    msg_tools echo BAG|TOPIC [--topic T] [--field a.b] [--csv] [--once] [--filter EXPR]
+                  [--truncate-length N | --full-length] [--no-arr] [--no-str] [--flow-style]
     msg_tools record OUT_BAG TOPIC... [--duration S] [--count N]
+    msg_tools call SERVICE [VALUES] [--type TYPE]
 
 Further subcommands come from installed packages, found the way ``ros2cli`` finds its
 ``ros2cli.command`` extensions: every entry point of the group ``msg_tools.verbs``
@@ -15,30 +17,34 @@ with a one-line warning.
 
 Errors (a missing or damaged bag, a bad parameter file) print one line on stderr and exit 1 --
 ``info`` too, after listing what is intact, when opening found a data section truncated or
-corrupt; a bag warning prints as one ``msg_tools CMD: warning: ...`` line. Usage errors exit 2.
+corrupt; a warning prints as one ``msg_tools CMD: warning: ...`` line. Usage errors (a value
+out of range, named by its option) exit 2; ``--help`` shows every option's default.
 Each subcommand imports only what it needs (rclpy nodes only for the live ones).
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import re
+import signal
 import sys
 import warnings
 from collections.abc import Callable, Iterator, Sequence
 from importlib.metadata import entry_points
 from pathlib import Path
 
+from msg_tools.arguments import HelpFormatter, check_output, count, number
 from msg_tools.verb import KNOWN_ERRORS, VERB_GROUP, Verb
 
 __all__ = ["main", "verbs"]
 
 
 class _Info(Verb):
-    help = "topics, types, counts, duration (like ros2 bag info)"
+    help = "topics, services, types, counts, duration (like ros2 bag info)"
 
     def add_arguments(self, parser: argparse.ArgumentParser) -> None:
-        parser.add_argument("bag")
+        parser.add_argument("bag", metavar="BAG", help="a bag directory, its metadata.yaml, or an .mcap file")
 
     def main(self, args: argparse.Namespace) -> int:
         from msg_tools.bag import bag_info, format_info
@@ -51,48 +57,141 @@ class _Info(Verb):
         return 0
 
 
-_TOPIC_NAME = re.compile(r"^~?/?[A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*$")
+_TOPIC_NAME = re.compile(r"^/[A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*$")
+
+
+def _is_live_topic(target: str) -> bool:
+    """Whether ``echo``'s target names a live topic rather than a bag.
+
+    A path that exists is a bag. A live topic is named absolutely (``/object/configuration``);
+    what cannot be a topic name (``run.mcap``, ``./run``), a relative name (``recorded``) and an
+    absolute one under an existing directory (``/tmp/run``) are bags, so a mistyped bag path says
+    there is no such bag at once instead of waiting for a topic.
+    """
+    if Path(target).exists() or not _TOPIC_NAME.match(target):
+        return False
+    return not Path("/" + target.split("/")[1]).exists()
 
 
 class _Echo(Verb):
     help = "print messages as YAML (like ros2 topic echo), from a bag or a live topic"
 
     def add_arguments(self, parser: argparse.ArgumentParser) -> None:
-        parser.add_argument("target", help="a bag (directory or .mcap) or a live topic name")
+        from msg_tools.yaml_echo import DEFAULT_TRUNCATE_LENGTH
+
+        parser.add_argument(
+            "target",
+            metavar="BAG|TOPIC",
+            help="a bag (directory or .mcap), or a live topic by its absolute name (/object/configuration)",
+        )
         parser.add_argument("--topic", help="bag only: the topic to print (default: all)")
         parser.add_argument("--field", help="print only this field, e.g. header.stamp")
         parser.add_argument("--csv", action="store_true", help="one comma-separated line per message")
         parser.add_argument("--once", action="store_true", help="print the first message and exit")
-        parser.add_argument("--timeout", type=float, default=10.0, help="live only: wait this long for the topic (s)")
+        parser.add_argument(
+            "--filter",
+            metavar="EXPR",
+            help="print only messages for which EXPR holds, e.g. 'm.position[0] > 0.5' (the message is m; "
+            "fields, comparisons, and/or/not, arithmetic, len/abs/min/max, string methods; nothing is eval'd)",
+        )
+        parser.add_argument(
+            "-l",
+            "--truncate-length",
+            type=count,
+            default=DEFAULT_TRUNCATE_LENGTH,
+            metavar="N",
+            help="truncate arrays, bytes and strings longer than N",
+        )
+        parser.add_argument("-f", "--full-length", action="store_true", help="never truncate arrays, bytes and strings")
+        parser.add_argument("--no-arr", action="store_true", help="print arrays' type and length, not their items")
+        parser.add_argument("--no-str", action="store_true", help="print the length of strings, not their text")
+        parser.add_argument("--flow-style", action="store_true", help="print collections in YAML flow style")
+        parser.add_argument(
+            "--timeout",
+            type=number(0.0, above=True),
+            default=10.0,
+            metavar="S",
+            help="live only: wait this long for the topic",
+        )
 
     def main(self, args: argparse.Namespace) -> int:
-        # an existing path is a bag; so is what cannot be a topic name (a mistyped bag.mcap, ./run)
-        if Path(args.target).exists() or not _TOPIC_NAME.match(args.target):
-            from msg_tools.echo import echo_bag
+        from msg_tools.message_filter import MessageFilter
+        from msg_tools.yaml_echo import EchoStyle
 
-            return echo_bag(args.target, args.topic, args.field, args.csv, args.once)
+        if args.csv and args.flow_style:
+            raise ValueError("--flow-style prints YAML: it cannot be combined with --csv")
+        style = EchoStyle(
+            field=args.field,
+            csv=args.csv,
+            truncate_length=None if args.full_length else args.truncate_length,
+            no_arr=args.no_arr,
+            no_str=args.no_str,
+            flow_style=args.flow_style,
+        )
+        message_filter = None if args.filter is None else MessageFilter(args.filter)
+        if not _is_live_topic(args.target):
+            from msg_tools.echo import echo_bag
+            from msg_tools.errors import BagNotFoundError
+
+            try:
+                return echo_bag(args.target, args.topic, style, args.once, message_filter)
+            except BagNotFoundError as exc:
+                relative = re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*", args.target)
+                hint = f" (for the live topic, write /{args.target})" if relative else ""
+                raise BagNotFoundError(f"no such bag: {exc}{hint}") from None
+        if args.topic is not None:
+            raise ValueError(f"--topic selects a topic of a bag; {args.target} is a live topic")
         from msg_tools.live import echo_topic
 
-        return echo_topic(args.target, args.field, args.csv, args.once, args.timeout)
+        return echo_topic(args.target, style, args.once, args.timeout, message_filter)
 
 
 class _Record(Verb):
     help = "record live topics into a bag (serialised, as received)"
 
     def add_arguments(self, parser: argparse.ArgumentParser) -> None:
-        parser.add_argument("out_bag")
-        parser.add_argument("topics", nargs="+")
-        parser.add_argument("--duration", type=float, help="stop after this long (s)")
-        parser.add_argument("--count", type=int, help="stop after this many messages in all")
-        parser.add_argument("--overwrite", action="store_true")
+        parser.add_argument("out_bag", metavar="OUT_BAG", help="the bag directory to write")
+        parser.add_argument("topics", nargs="+", metavar="TOPIC", help="the topics to record (absolute names)")
+        parser.add_argument(
+            "--duration", type=number(0.0, above=True), metavar="S", help="stop after this long (default: at Ctrl-C)"
+        )
+        parser.add_argument("--count", type=count, metavar="N", help="stop after this many messages in all")
+        parser.add_argument("--overwrite", action="store_true", help="replace OUT_BAG if it is a bag")
 
     def main(self, args: argparse.Namespace) -> int:
         from msg_tools.live import record
 
+        check_output(args.out_bag, args.overwrite)
         return record(args.out_bag, args.topics, duration_s=args.duration, count=args.count, overwrite=args.overwrite)
 
 
-_BUILTIN: dict[str, type[Verb]] = {"info": _Info, "echo": _Echo, "record": _Record}
+class _Call(Verb):
+    help = "call a service once (like ros2 service call), e.g. msg_tools call /replay_node/resume"
+
+    def add_arguments(self, parser: argparse.ArgumentParser) -> None:
+        parser.add_argument("service", metavar="SERVICE", help="the service's absolute name, e.g. /replay_node/resume")
+        parser.add_argument(
+            "values",
+            nargs="?",
+            metavar="VALUES",
+            help='the request\'s fields as YAML, e.g. "{data: true}" (default: all fields at their defaults)',
+        )
+        parser.add_argument("--type", metavar="TYPE", help="the service type (default: from the ROS graph)")
+        parser.add_argument(
+            "--timeout",
+            type=number(0.0, above=True),
+            default=10.0,
+            metavar="S",
+            help="wait this long for the service and its answer",
+        )
+
+    def main(self, args: argparse.Namespace) -> int:
+        from msg_tools.service_call import call_service
+
+        return call_service(args.service, args.values, args.type, args.timeout)
+
+
+_BUILTIN: dict[str, type[Verb]] = {"info": _Info, "echo": _Echo, "record": _Record, "call": _Call}
 
 
 def verbs() -> Iterator[tuple[str, Verb]]:
@@ -117,9 +216,9 @@ def verbs() -> Iterator[tuple[str, Verb]]:
 
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="msg_tools", description="Bags, synthetic data and offline estimation.")
-    sub = parser.add_subparsers(dest="command", required=True)
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name, verb in verbs():
-        verb_parser = sub.add_parser(name, help=verb.help)
+        verb_parser = sub.add_parser(name, help=verb.help, description=verb.help, formatter_class=HelpFormatter)
         verb.add_arguments(verb_parser)
         verb_parser.set_defaults(func=verb.main)
     return parser
@@ -131,14 +230,15 @@ def _known_errors() -> tuple[type[BaseException], ...]:
     return (BagError, *KNOWN_ERRORS)
 
 
-def _show_bag_warnings(command: str) -> Callable[..., None]:
-    """A ``warnings.showwarning`` that prints a BagWarning as one line (no source line quoted)."""
-    from msg_tools.errors import BagWarning, one_line
+def _show_warnings(command: str) -> Callable[..., None]:
+    """A ``warnings.showwarning`` that prints a user warning (a BagWarning, a parameter warning,
+    a library's UserWarning) as one line, without the source line Python quotes."""
+    from msg_tools.errors import one_line
 
     previous = warnings.showwarning
 
     def show(message: Warning | str, category: type[Warning], *args: object, **kwargs: object) -> None:
-        if issubclass(category, BagWarning):
+        if issubclass(category, UserWarning):
             print(f"msg_tools {command}: warning: {one_line(Exception(message))}", file=sys.stderr)
         else:
             previous(message, category, *args, **kwargs)  # type: ignore[arg-type]
@@ -147,20 +247,36 @@ def _show_bag_warnings(command: str) -> Callable[..., None]:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run one subcommand; returns the process exit status."""
+    """Run one subcommand; returns the process exit status.
+
+    A closed pipe (``msg_tools echo BAG | head``) ends it quietly with status 141, as SIGPIPE
+    ends a C tool.
+    """
     args = _parser().parse_args(argv)
     func: Callable[[argparse.Namespace], int] = args.func
     with warnings.catch_warnings():
-        warnings.showwarning = _show_bag_warnings(args.command)
+        warnings.showwarning = _show_warnings(args.command)
         try:
             return func(args)
         except KeyboardInterrupt:
             return 130
+        except BrokenPipeError:
+            _silence_stdout()
+            return 128 + signal.SIGPIPE
         except _known_errors() as exc:
             from msg_tools.errors import one_line
 
             print(f"msg_tools {args.command}: error: {one_line(exc)}", file=sys.stderr)
             return 1
+
+
+def _silence_stdout() -> None:
+    """Point stdout at /dev/null: the reader is gone, and Python's exit flush must not fail again."""
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, sys.stdout.fileno())
+    finally:
+        os.close(devnull)
 
 
 if __name__ == "__main__":

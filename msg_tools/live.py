@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import math
 import signal
 import sys
 import threading
@@ -38,16 +39,19 @@ import yaml
 
 from msg_tools.bag import BagWriter
 from msg_tools.errors import UnknownMessageTypeError
+from msg_tools.message_filter import MessageFilter
 from msg_tools.transport import SequenceGaps
 from msg_tools.typesupport import get_message_class, message_definition, normalize_type_name
-from msg_tools.yaml_echo import get_field, message_to_csv_row, message_to_yaml
+from msg_tools.yaml_echo import DEFAULT_STYLE, EchoStyle, format_message, get_field
 
-__all__ = ["absolute_topic", "echo_topic", "format_offered_qos", "record"]
+__all__ = ["absolute_topic", "echo_topic", "format_offered_qos", "private_node", "record", "stop_on_signals"]
 
 RECORD_NODE_NAME = "msg_tools_record"
 ECHO_NODE_NAME = "msg_tools_echo"
 GRAPH_POLL_S = 0.5
 """How often :func:`record` looks for topics that have not appeared yet."""
+WAITING_NOTE_S = 5.0
+"""After this long, :func:`record` logs which topics it is still waiting for."""
 RECORD_DEPTH = 1000
 _SPIN_S = 0.1
 
@@ -64,7 +68,7 @@ def absolute_topic(name: str) -> str:
 
 
 @contextlib.contextmanager
-def _stop_on_signals() -> Iterator[threading.Event]:
+def stop_on_signals() -> Iterator[threading.Event]:
     """An event set by SIGINT/SIGTERM for the duration of the block (handlers restored after)."""
     stop = threading.Event()
     if threading.current_thread() is not threading.main_thread():
@@ -81,7 +85,7 @@ def _stop_on_signals() -> Iterator[threading.Event]:
 
 
 @contextlib.contextmanager
-def _ros_node(name: str) -> Iterator[tuple[Any, Any]]:
+def private_node(name: str) -> Iterator[tuple[Any, Any]]:
     """(node, executor) in a private rclpy context, torn down at the end of the block."""
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
@@ -196,6 +200,8 @@ class _Recorder:
         self.limit = count
         self.total = 0
         self.topics = {name: _TopicState(name) for name in topics}
+        self._started = time.monotonic()
+        self._said_waiting = False
 
     @property
     def done(self) -> bool:
@@ -207,6 +213,12 @@ class _Recorder:
         for state in self.topics.values():
             if state.subscription is None:
                 self._try_subscribe(state)
+        waiting = [s.name for s in self.topics.values() if s.subscription is None and not s.problem]
+        if waiting and not self._said_waiting and time.monotonic() - self._started >= WAITING_NOTE_S:
+            self._said_waiting = True
+            self.node.get_logger().warning(
+                f"still waiting for {', '.join(waiting)}: no publisher yet (is it published on this ROS_DOMAIN_ID?)"
+            )
 
     def _try_subscribe(self, state: _TopicState) -> None:
         types = _graph_types(self.node, state.name)
@@ -241,6 +253,14 @@ class _Recorder:
         state.gaps.see(info)
         state.count += 1
         self.total += 1
+
+    def missing(self) -> list[str]:
+        """One line per requested topic that was never recorded, saying why."""
+        return [
+            f"{state.name}: {state.problem or 'never appeared: nothing recorded from it'}"
+            for state in self.topics.values()
+            if state.subscription is None
+        ]
 
     def summary(self, path: Path) -> str:
         """One line: messages per topic, and ``(lost N)`` where the publisher's sequence numbers
@@ -279,35 +299,39 @@ def record(
     count: int | None = None,
     overwrite: bool = False,
 ) -> int:
-    """Record ``topics`` into the bag directory ``out_bag``; returns the exit status (0).
+    """Record ``topics`` into the bag directory ``out_bag``; returns the exit status.
 
     Stops at SIGINT/SIGTERM, after ``duration_s`` seconds, or after ``count`` messages in all,
-    whichever comes first; the bag is closed cleanly in every case. Prints a one-line summary.
+    whichever comes first; the bag is closed cleanly in every case. Prints a one-line summary,
+    and a warning on stderr for every requested topic that never appeared (while waiting, the log
+    says so after :data:`WAITING_NOTE_S`). Exit status 0, or 1 when nothing at all was recorded.
 
     Raises:
         BagExistsError: ``out_bag`` exists and ``overwrite`` is false.
-        ValueError: no topics, or a non-positive duration or count.
+        ValueError: no topics, or a duration or count that is not a finite number > 0.
     """
     names = list(dict.fromkeys(absolute_topic(t) for t in topics if t.strip()))
     if not names:
         raise ValueError("no topics given")
-    if duration_s is not None and duration_s <= 0:
-        raise ValueError(f"duration must be > 0 s, got {duration_s}")
+    if duration_s is not None and not (math.isfinite(duration_s) and duration_s > 0):
+        raise ValueError(f"duration must be a finite number > 0 s, got {duration_s}")
     if count is not None and count <= 0:
         raise ValueError(f"count must be > 0, got {count}")
     deadline = None if duration_s is None else time.monotonic() + duration_s
     # signal handlers outermost: a second SIGINT while the bag closes does not cut it short
     with (
-        _stop_on_signals() as stop,
+        stop_on_signals() as stop,
         BagWriter(out_bag, overwrite=overwrite) as writer,
-        _ros_node(RECORD_NODE_NAME) as (node, executor),
+        private_node(RECORD_NODE_NAME) as (node, executor),
     ):
         recorder = _Recorder(node, writer, names, count)
         recorder.poll_graph()
         node.create_timer(GRAPH_POLL_S, recorder.poll_graph)
         _spin_while(executor, lambda: not stop.is_set() and not recorder.done and node.context.ok(), deadline)
     print(recorder.summary(Path(out_bag)), flush=True)
-    return 0
+    for text in recorder.missing():
+        print(f"msg_tools record: warning: {text}", file=sys.stderr, flush=True)
+    return 0 if recorder.total else 1
 
 
 # --------------------------------------------------------------------------------------------
@@ -322,13 +346,6 @@ def _echo_qos() -> Any:
     return QoSProfile(depth=100, reliability=ReliabilityPolicy.BEST_EFFORT)
 
 
-def format_message(msg: Any, field_path: str | None, csv: bool) -> str:
-    """What ``ros2 topic echo`` prints for one message: YAML and ``---``, or one CSV line."""
-    if csv:
-        return message_to_csv_row(msg, field_path)
-    return message_to_yaml(msg, field_path) + "---"
-
-
 def _wait_for_type(node: Any, executor: Any, topic: str, timeout_s: float, stop: threading.Event) -> list[str]:
     """The topic's type names once it appears in the graph, or [] after ``timeout_s``."""
     deadline = time.monotonic() + timeout_s
@@ -341,19 +358,25 @@ def _wait_for_type(node: Any, executor: Any, topic: str, timeout_s: float, stop:
 
 
 def echo_topic(
-    topic: str, field: str | None = None, csv: bool = False, once: bool = False, timeout_s: float = 10.0
+    topic: str,
+    style: EchoStyle = DEFAULT_STYLE,
+    once: bool = False,
+    timeout_s: float = 10.0,
+    message_filter: MessageFilter | None = None,
 ) -> int:
     """Print the messages of a live ``topic`` like ``ros2 topic echo``; returns the exit status.
 
     Waits up to ``timeout_s`` for the topic to appear; exit status 1 with a one-line message on
-    stderr if it does not, or if its type is not installed here. Runs until SIGINT/SIGTERM, or
-    until the first message with ``once``.
+    stderr if it does not, or if its type is not installed here. Prints only the messages
+    ``message_filter`` (``--filter``) accepts. Runs until SIGINT/SIGTERM, or until the first
+    printed message with ``once``.
 
     Raises:
-        FieldPathError: ``field`` does not name a field of the topic's type.
+        FieldPathError: ``style.field`` does not name a field of the topic's type.
+        FilterError: the filter names a field the topic's type lacks.
     """
     name = absolute_topic(topic)
-    with _stop_on_signals() as stop, _ros_node(ECHO_NODE_NAME) as (node, executor):
+    with stop_on_signals() as stop, private_node(ECHO_NODE_NAME) as (node, executor):
         types = _wait_for_type(node, executor, name, timeout_s, stop)
         if stop.is_set():
             return 0
@@ -363,14 +386,16 @@ def echo_topic(
         if resolved is None:
             return _fail(f"cannot echo {name}: its type {', '.join(types)} is not installed here")
         msg_class = resolved[1]
-        if field is not None:
-            get_field(msg_class(), field)  # a bad field path fails now, not at the first message
+        if style.field is not None:
+            get_field(msg_class(), style.field)  # a bad field path fails now, not at the first message
+        if message_filter is not None:
+            message_filter.check(msg_class())
         printed: list[int] = []
 
         def on_message(msg: Any) -> None:
-            if once and printed:
+            if (once and printed) or (message_filter is not None and not message_filter(msg)):
                 return
-            print(format_message(msg, field, csv), flush=True)
+            print(format_message(msg, style), flush=True)
             printed.append(1)
 
         node.create_subscription(msg_class, name, on_message, _echo_qos())

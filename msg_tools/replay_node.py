@@ -14,11 +14,13 @@ subscriptions matched by DDS -- the publication-matched event, not the graph cou
 ahead of the match and lose the first messages -- up to ``wait_timeout``, before playing). /clock
 ticks at ``clock_rate_hz`` of bag time, between messages too, never past the message due next.
 
-Services ``~/pause`` and ``~/resume`` (std_srvs/Trigger). Standard ``--ros-args -r`` remaps apply to
-the recorded topic names. Exits 0 at the end (unless looping); a bag it cannot read ends it with a
-one-line error and exit code 1, after publishing every intact message before the damage; a bad
-parameter with one line and exit code 2. Every parameter is read-only: it is checked once, at
-start-up.
+Services ``~/pause`` and ``~/resume`` (std_srvs/Trigger; without ros2cli: ``msg_tools call
+/replay_node/resume``). Standard ``--ros-args -r`` remaps apply to the recorded topic names. Exits 0
+at the end (unless looping); a bag it cannot read ends it with a one-line error and exit code 1,
+after publishing every intact message before the damage; a bad parameter with one line and exit
+code 2 -- also a ``start_offset`` past the end of the bag, or ``topics`` none of which it holds,
+which would replay nothing. An integer stands for a double (``-p rate:=2``). Every parameter is
+read-only: it is checked once, at start-up.
 
 Generic: it replays any bag of installed message types (``ros2 run kinematic_estimator
 replay_node`` is this module, installed with the package that ships ``msg_tools``).
@@ -32,6 +34,7 @@ import sys
 import threading
 import time
 import warnings
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -40,7 +43,6 @@ import rclpy.duration
 import rclpy.exceptions
 from rclpy.event_handler import PublisherEventCallbacks, QoSPublisherMatchedInfo, UnsupportedEventTypeError
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-from rclpy.node import Node
 from rclpy.publisher import Publisher
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
@@ -48,11 +50,21 @@ from std_srvs.srv import Trigger
 
 from msg_tools.bag import BagReader, RawMessage
 from msg_tools.errors import BagError, BagWarning, UnknownMessageTypeError
-from msg_tools.ros_node import descriptor, run_node
+from msg_tools.parameters import parameter_files
+from msg_tools.ros_node import ParameterHelp, ParameterNode, descriptor, run_node
 from msg_tools.stamps import ns_to_stamp
 from msg_tools.typesupport import get_message_class
 
-__all__ = ["CLOCK_TOPIC", "NODE_NAME", "PARAMETERS", "PAUSE_SERVICE", "RESUME_SERVICE", "ReplayNode", "main"]
+__all__ = [
+    "CLOCK_TOPIC",
+    "NODE_NAME",
+    "PARAMETERS",
+    "PAUSE_SERVICE",
+    "RESUME_SERVICE",
+    "ReplayNode",
+    "ReplayParameterError",
+    "main",
+]
 
 NODE_NAME = "replay_node"
 PAUSE_SERVICE = "~/pause"
@@ -70,6 +82,7 @@ class ReplayParameter:
     description: str
     low: float | None = None
     high: float | None = None
+    choices: tuple[str, ...] = ()
 
 
 PARAMETERS: dict[str, ReplayParameter] = {
@@ -82,7 +95,9 @@ PARAMETERS: dict[str, ReplayParameter] = {
     "delay": ReplayParameter(0.0, "Wait this long (s, wall time) before the first message.", 0.0, 3600.0),
     "publish_clock": ReplayParameter(False, "Publish the bag time on /clock (rosgraph_msgs/Clock)."),
     "clock_rate_hz": ReplayParameter(100.0, "Rate of /clock messages (Hz, bag time).", 0.1, 10000.0),
-    "qos_reliability": ReplayParameter("reliable", "reliable or best_effort."),
+    "qos_reliability": ReplayParameter(
+        "reliable", "QoS reliability of every publisher.", choices=("reliable", "best_effort")
+    ),
     "qos_depth": ReplayParameter(1000, "Keep-last depth of every publisher.", 1, 100000),
     "wait_for_subscribers": ReplayParameter(0, "Before playing, wait until every topic has this many.", 0, 100),
     "wait_timeout": ReplayParameter(10.0, "Longest wait (s) for wait_for_subscribers.", 0.0, 3600.0),
@@ -92,16 +107,24 @@ PARAMETERS: dict[str, ReplayParameter] = {
 }
 
 
-class ReplayNode(Node):
+class ReplayParameterError(ValueError):
+    """Parameters that make no sense for this bag (found once it is open): exit status 2."""
+
+
+class ReplayNode(ParameterNode):
     """Publishes one bag's messages; :meth:`play` blocks until the end (or forever when looping)."""
 
-    def __init__(self, **node_kwargs: Any) -> None:
+    def __init__(self, parameter_files: Sequence[str] = (), **node_kwargs: Any) -> None:
         super().__init__(NODE_NAME, **node_kwargs)
-        for name, spec in PARAMETERS.items():
-            self.declare_parameter(
-                name, spec.default, descriptor(spec.description, spec.default, spec.low, spec.high, read_only=True)
+        self._p = {
+            name: self.declare_checked(
+                name,
+                spec.default,
+                descriptor(spec.description, spec.default, spec.low, spec.high, read_only=True),
             )
-        self._p = {name: self.get_parameter(name).value for name in PARAMETERS}
+            for name, spec in PARAMETERS.items()
+        }
+        self.warn_about_overrides(parameter_files)
         if self._p["qos_reliability"] not in ("reliable", "best_effort"):
             raise ValueError(f"qos_reliability must be reliable or best_effort, got {self._p['qos_reliability']!r}")
         if not self._p["bag"]:
@@ -137,10 +160,11 @@ class ReplayNode(Node):
         topics = [t for t in self._p["topics"] if t] or None
         with self._open_bag(topics) as reader:
             self._create_publishers(reader, topics)
-            self._wait_for_subscribers(reader)
-            self._sleep(self._p["delay"])
             start_ns = reader.info.start_ns + round(self._p["start_offset"] * 1e9)
             end_ns = start_ns + round(self._p["playback_duration"] * 1e9) if self._p["playback_duration"] else None
+            self._check_window(reader, start_ns, end_ns)
+            self._wait_for_subscribers(reader)
+            self._sleep(self._p["delay"])
             try:
                 while self.context.ok():
                     played = self._play_once(reader, start_ns, end_ns)
@@ -149,6 +173,18 @@ class ReplayNode(Node):
                     self.get_logger().info("end of bag: looping")
             finally:
                 self._wait_for_acks()  # what was published before any damage still arrives
+
+    def _check_window(self, reader: BagReader, start_ns: int, end_ns: int | None) -> None:
+        """Refuse what would replay nothing and exit 0: no message on the replayed topics, or a
+        start_offset past the end of the bag."""
+        info = reader.info
+        if not any(t.message_count for t in info.topics if t.name in self._replay_publishers):
+            raise BagError(f"{self._p['bag']}: no message on {', '.join(sorted(self._replay_publishers))}")
+        if start_ns > info.end_ns:
+            raise ReplayParameterError(
+                f"start_offset:={self._p['start_offset']:g} is past the end of {self._p['bag']}, which lasts "
+                f"{info.duration_ns * 1e-9:.3f} s (from {info.start_ns * 1e-9:.3f} s)"
+            )
 
     def _open_bag(self, topics: list[str] | None) -> BagReader:
         """Open the bag; its warnings (metadata disagreements, rebuilt index) go to the log."""
@@ -175,6 +211,9 @@ class ReplayNode(Node):
                 self.get_logger().warning(f"not replaying {topic.name}: {exc}")
                 continue
             self._replay_publishers[topic.name] = self._publisher(msg_class, topic.name, qos)
+        if topics is not None and not any(t.name in topics for t in reader.info.topics):
+            names = ", ".join(t.name for t in reader.info.topics) or "none"
+            raise ReplayParameterError(f"topics:={topics}: none of them is in {self._p['bag']} (its topics: {names})")
         if not self._replay_publishers:
             raise BagError(f"{self._p['bag']}: no topic of a known message type to replay")
         count = sum(t.message_count for t in reader.info.topics if t.name in self._replay_publishers)
@@ -353,16 +392,19 @@ def _play(node: ReplayNode) -> int:
 
 def main(args: list[str] | None = None) -> int:
     """Entry point of ``ros2 run kinematic_estimator replay_node``."""
+    files = parameter_files(sys.argv if args is None else args)
     return run_node(
-        ReplayNode,
+        lambda: ReplayNode(parameter_files=files),
         NODE_NAME,
         "Replay a rosbag2/MCAP bag on its recorded topics. "
         "Run: ros2 run kinematic_estimator replay_node --ros-args -p bag:=PATH [-p rate:=1.0]",
-        epilog="Parameters: " + ", ".join(PARAMETERS),
+        parameters=[
+            ParameterHelp(n, p.default, p.description, p.low, p.high, p.choices) for n, p in PARAMETERS.items()
+        ],
         args=args,
         refusal="",
         run=_play,
-        run_errors={BagError: ("cannot replay: ", 1)},
+        run_errors={BagError: ("cannot replay: ", 1), ReplayParameterError: ("refusing to replay: ", 2)},
     )
 
 

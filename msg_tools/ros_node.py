@@ -1,21 +1,25 @@
-"""What every node here needs around it: the Jazzy ``main()``, parameter descriptors, rcl's errors.
+"""What every node here needs around it: the Jazzy ``main()``, parameters, rcl's errors.
 
 :func:`run_node` is the ``main()`` of ros2/examples and ros2/demos (``rclpy.init``, spin,
 ``KeyboardInterrupt`` / ``ExternalShutdownException``, destroy, ``try_shutdown``), once, with what
-a user needs on top: ``--help`` answered before rclpy starts, and a node that cannot start -- a
-parameter file rcl's parser refuses, a parameter out of range or of the wrong type -- ends with
-one line on stderr and exit status 2, never a traceback. :func:`descriptor` builds the
-``ParameterDescriptor`` of a declared parameter; :func:`rcl_error_text` puts an rcl error on one
-line.
+a user needs on top: ``--help`` answered before rclpy starts (listing the node's parameters with
+type, default and range), and a node that cannot start -- a missing parameter file, one rcl's
+parser refuses, a parameter out of range or of the wrong type -- ends with one line on stderr and
+exit status 2, never a traceback. :func:`descriptor` builds the ``ParameterDescriptor`` of a
+declared parameter; :func:`rcl_error_text` puts an rcl error on one line.
+
+Parameters follow the rules of :mod:`msg_tools.parameters`, the same for a node and for a tool
+reading the node's files: a :class:`ParameterNode` accepts an integer where a double is meant (a
+file's ``bandwidth_hz: 4``, ``-p rate:=2``) at start-up and at run time, and names the overrides
+that are no parameter of it and the parameter files none of whose sections is for it.
 """
 
 from __future__ import annotations
 
 import argparse
-import re
 import sys
 from collections.abc import Callable, Mapping, Sequence
-from typing import Any
+from typing import Any, NamedTuple
 
 import rclpy
 import rclpy.exceptions
@@ -24,8 +28,27 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescri
 from rclpy.executors import ExternalShutdownException
 from rclpy.impl.implementation_singleton import rclpy_implementation
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 
-__all__ = ["PARAMETER_ERRORS", "descriptor", "rcl_error_text", "run_node"]
+from msg_tools.parameters import (
+    as_declared,
+    is_builtin_parameter,
+    missing_file_error,
+    parameter_files,
+    rcl_error_text,
+    sections_warning,
+    unknown_parameters_warning,
+)
+
+__all__ = [
+    "PARAMETER_ERRORS",
+    "ParameterHelp",
+    "ParameterNode",
+    "descriptor",
+    "parameter_help",
+    "rcl_error_text",
+    "run_node",
+]
 
 #: What ``declare_parameter`` raises for an override of the wrong type or out of its range.
 PARAMETER_ERRORS: tuple[type[Exception], ...] = (
@@ -59,9 +82,98 @@ def descriptor(
     return result
 
 
-def rcl_error_text(exc: Exception) -> str:
-    """An rcl error on one line, without the C source locations rcl appends (", at file.c:123")."""
-    return re.sub(r", at \S+:\d+", "", " ".join(str(exc).split()))
+class ParameterNode(Node):
+    """An rclpy ``Node`` whose parameters follow :mod:`msg_tools.parameters` (see the module doc)."""
+
+    def declare_checked(
+        self,
+        name: str,
+        default: Any,
+        descriptor: ParameterDescriptor,
+        check: Callable[[str, Any], Any] | None = None,
+    ) -> Any:
+        """Declare a parameter; an integer override where a double is meant becomes that double.
+
+        rclpy alone refuses ``bandwidth_hz: 4`` for a double ("of type INTEGER, expecting type
+        DOUBLE"); rclcpp users expect it to work. ``check(name, value)``, when given, sees the
+        override first and returns it normalised, or raises ValueError saying why (the node's own
+        words); rclpy then checks the type and range as usual. Returns the declared value.
+        """
+        override = self._parameter_overrides.get(name)
+        if override is not None:
+            value = as_declared([] if override.value is None else override.value, default)
+            if check is not None:
+                value = check(name, value)
+            if value is not override.value:
+                self._parameter_overrides[name] = Parameter(name, value=value)
+        return self.declare_parameter(name, default, descriptor).value
+
+    def accept_integers_for_doubles(self) -> None:
+        """At run time too (``ros2 param set NODE bandwidth_hz 4``): a pre-set callback turns an
+        integer (list) for a statically typed double (list) into that double (list) before rclpy
+        checks the type."""
+
+        def convert(parameters: list[Parameter]) -> list[Parameter]:
+            out = []
+            for parameter in parameters:
+                if self.has_parameter(parameter.name) and not self.describe_parameter(parameter.name).dynamic_typing:
+                    value = as_declared(parameter.value, self.get_parameter(parameter.name).value)
+                    if value is not parameter.value:
+                        parameter = Parameter(parameter.name, value=value)
+                out.append(parameter)
+            return out
+
+        self.add_pre_set_parameters_callback(convert)
+
+    def warn_about_overrides(self, files: Sequence[str]) -> None:
+        """Log a warning naming the overrides that are no declared parameter (a misspelt name would
+        otherwise leave its parameter at the default without a word), and one for each parameter
+        file none of whose sections is for this node."""
+        known = [name for name in self.get_parameters_by_prefix("") if not is_builtin_parameter(name)]
+        unknown = [n for n in self._parameter_overrides if not self.has_parameter(n) and not is_builtin_parameter(n)]
+        texts = [unknown_parameters_warning(unknown, known)]
+        texts += [sections_warning(file, self.get_fully_qualified_name()) for file in files]
+        for text in texts:
+            if text:
+                self.get_logger().warning(text)
+
+
+class ParameterHelp(NamedTuple):
+    """One parameter as ``--help`` lists it."""
+
+    name: str
+    default: Any
+    description: str
+    low: float | None = None
+    high: float | None = None
+    choices: Sequence[str] = ()
+
+
+def _type_name(value: Any) -> str:
+    """The ROS parameter type of ``value``, as ``ros2 param describe`` names it."""
+    if isinstance(value, list):
+        return (_type_name(value[0]) if value else "string") + " array"
+    return {bool: "bool", int: "integer", float: "double", str: "string"}.get(type(value), type(value).__name__)
+
+
+def parameter_help(parameters: Sequence[ParameterHelp]) -> str:
+    """The parameters section of a node's ``--help``: name, type, default and range, meaning."""
+    lines = ["parameters (--ros-args -p NAME:=VALUE, or --params-file FILE):"]
+    for p in parameters:
+        default = (
+            f"'{p.default}'"
+            if isinstance(p.default, str)
+            else str(p.default).lower()
+            if isinstance(p.default, bool)
+            else str(p.default)
+        )
+        facts = [_type_name(p.default), f"default {default}"]
+        if p.low is not None:
+            facts.append(f"{p.low:g} .. {p.high:g}")
+        if p.choices:
+            facts.append("one of " + ", ".join(p.choices))
+        lines += [f"  {p.name} ({'; '.join(facts)})", f"      {p.description}"]
+    return "\n".join(lines)
 
 
 def _spin(node: Node) -> int:
@@ -75,6 +187,7 @@ def run_node(
     description: str,
     *,
     epilog: str = "",
+    parameters: Sequence[ParameterHelp] = (),
     args: Sequence[str] | None = None,
     startup_errors: tuple[type[BaseException], ...] = (ValueError,),
     refusal: str = "refusing to start: ",
@@ -89,6 +202,7 @@ def run_node(
             ``<name>: <refusal><error>`` on stderr, as does a command line rcl refuses.
         name: the executable's name, for ``--help`` and the error lines.
         description, epilog: the ``--help`` text (the arguments before ``--ros-args``).
+        parameters: the node's parameters, listed by ``--help`` with type, default and range.
         args: the command line, ``sys.argv`` by default (ROS arguments go to rclpy untouched).
         run: what to do with the node, returning the exit status; default :func:`rclpy.spin`
             (status 0). Ctrl-C and an external shutdown end it with status 0.
@@ -96,9 +210,18 @@ def run_node(
             and the given status, e.g. ``{BagError: ("cannot replay: ", 1)}``.
     """
     argv = list(sys.argv if args is None else args)
-    parser = argparse.ArgumentParser(prog=name, description=description, epilog=epilog or None)
+    epilog = "\n\n".join(text for text in (parameter_help(parameters) if parameters else "", epilog) if text)
+    parser = argparse.ArgumentParser(
+        prog=name,
+        description=description,
+        epilog=epilog or None,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     try:
         parser.parse_args(rclpy.utilities.remove_ros_args(argv)[1:])  # --help; anything else is a usage error
+        if (missing := missing_file_error(parameter_files(argv))) is not None:
+            print(f"{name}: {refusal}{missing}", file=sys.stderr)
+            return 2
         rclpy.init(args=argv)
     except rclpy_implementation.RCLError as exc:  # e.g. a parameter file rcl's YAML parser refuses
         print(f"{name}: {refusal}{rcl_error_text(exc)}", file=sys.stderr)

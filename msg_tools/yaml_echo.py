@@ -12,6 +12,7 @@ from __future__ import annotations
 import array
 import sys
 from collections import OrderedDict
+from dataclasses import dataclass
 from typing import Any
 
 import yaml
@@ -20,7 +21,10 @@ from msg_tools.errors import FieldPathError
 from msg_tools.typesupport import type_name_of
 
 __all__ = [
+    "DEFAULT_STYLE",
     "DEFAULT_TRUNCATE_LENGTH",
+    "EchoStyle",
+    "format_message",
     "get_field",
     "is_message",
     "message_to_csv_row",
@@ -209,3 +213,32 @@ def message_to_csv_row(
     if not is_message(value):
         return str(value)
     return _message_csv(value, truncate_length, no_arr, no_str)
+
+
+@dataclass(frozen=True)
+class EchoStyle:
+    """How ``ros2 topic echo`` prints: its ``--field``, ``--csv``, ``--truncate-length`` (None:
+    ``--full-length``), ``--no-arr``, ``--no-str`` and ``--flow-style`` options."""
+
+    field: str | None = None
+    csv: bool = False
+    truncate_length: int | None = DEFAULT_TRUNCATE_LENGTH
+    no_arr: bool = False
+    no_str: bool = False
+    flow_style: bool = False
+
+
+DEFAULT_STYLE = EchoStyle()
+"""``ros2 topic echo`` with no options."""
+
+
+def format_message(msg: Any, style: EchoStyle = DEFAULT_STYLE) -> str:
+    """What ``ros2 topic echo`` prints for one message: YAML and ``---``, or one CSV line.
+
+    Raises:
+        FieldPathError: ``style.field`` does not name a field.
+    """
+    options = {"truncate_length": style.truncate_length, "no_arr": style.no_arr, "no_str": style.no_str}
+    if style.csv:
+        return message_to_csv_row(msg, style.field, **options)
+    return message_to_yaml(msg, style.field, flow_style=style.flow_style, **options) + "---"

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import contextlib
 import random
+import re
 import shutil
 import struct
 import time
@@ -172,14 +173,20 @@ def test_old_style_type_name_is_normalised_and_undecodable_type_is_clear() -> No
         get_message_class("test_msgs/BasicTypes")
 
 
-def test_format_info_prints_like_ros2_bag_info(monkeypatch: pytest.MonkeyPatch) -> None:
+def _info_text(path: Path, monkeypatch: pytest.MonkeyPatch) -> str:
+    """``msg_tools info``'s text of the bag at ``path``, in UTC."""
     monkeypatch.setenv("TZ", "UTC")
     time.tzset()
     try:
-        text = format_info(bag_info(TALKER))
+        return format_info(bag_info(path))
     finally:
         monkeypatch.undo()
         time.tzset()
+
+
+def test_format_info_prints_like_ros2_bag_info(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Jazzy's format (rosbag2 0.26 ``format_bag_meta_data``): nanosecond times, Service lines."""
+    text = _info_text(TALKER, monkeypatch)
     indent = " " * 19
     expected = (
         "\n"
@@ -187,17 +194,49 @@ def test_format_info_prints_like_ros2_bag_info(monkeypatch: pytest.MonkeyPatch) 
         "Bag size:          12.6 KiB\n"
         "Storage id:        mcap\n"
         "ROS Distro:        unknown\n"
-        "Duration:          4.531s\n"
-        "Start:             Apr  2 2020 22:23:55.112 (1585866235.112)\n"
-        "End:               Apr  2 2020 22:23:59.643 (1585866239.643)\n"
+        "Duration:          4.531096768s\n"
+        "Start:             Apr  2 2020 22:23:55.112411371 (1585866235.112411371)\n"
+        "End:               Apr  2 2020 22:23:59.643508139 (1585866239.643508139)\n"
         "Messages:          20\n"
         "Topic information: Topic: /topic | Type: std_msgs/msg/String | Count: 10 | "
         "Serialization Format: cdr\n"
         f"{indent}Topic: /rosout | Type: rcl_interfaces/msg/Log | Count: 10 | Serialization Format: cdr\n"
         f"{indent}Topic: /parameter_events | Type: rcl_interfaces/msg/ParameterEvent | Count: 0 | "
         "Serialization Format: cdr\n"
+        "Service:           0\n"
+        "Service information: "
     )
     assert text == expected
+
+
+def test_format_info_agrees_with_rosbag2s_own_end_to_end_test(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The lines rosbag2's ``test_rosbag2_info_end_to_end.cpp`` (jazzy) expects of ``ros2 bag info
+    cdr_test`` and of ``bag_with_topics_and_service_events`` (fixtures copied from rosbag2)."""
+    text = _info_text(FIXTURES / "cdr_test", monkeypatch)
+    assert re.search(
+        r"\nFiles:             cdr_test_0.mcap\nBag size:          .*B\nStorage id:        mcap"
+        r"\nROS Distro:        unknown\nDuration:          0.151137181s"
+        r"\nStart:             Apr  .+ 2020 .*:.*:36.763032325 \(1586406456.763032325\)"
+        r"\nEnd:               Apr  .+ 2020 .*:.*:36.914169506 \(1586406456.914169506\)"
+        r"\nMessages:          7\nTopic information: ",
+        text,
+    )
+    assert "Topic: /test_topic | Type: test_msgs/msg/BasicTypes | Count: 3 | Serialization Format: cdr\n" in text
+    services = _info_text(FIXTURES / "bag_with_topics_and_service_events", monkeypatch)
+    assert re.search(
+        r"\nDuration:          0\.0706.*s\nStart:             Nov  7 2023 .*:30:36\..* \(1699345836\..*\)"
+        r"\nEnd:               Nov  7 2023 .*:30:36\..* \(1699345836\..*\)\nMessages:          2\nTopic information: ",
+        services,
+    )
+    assert "Service:           2\n" in services
+    assert "Topic: /test_topic1 | Type: test_msgs/msg/Strings | Count: 1 | Serialization Format: cdr\n" in services
+    assert "/_service_event" not in services  # event topics are shown as services, not as topics
+    indent = " " * 21
+    assert services.endswith(
+        "Service information: Service: /test_service1 | Type: test_msgs/srv/BasicTypes | Event Count: 4 | "
+        f"Serialization Format: cdr\n{indent}Service: /test_service2 | Type: test_msgs/srv/BasicTypes | "
+        "Event Count: 4 | Serialization Format: cdr\n"
+    )
 
 
 # --------------------------------------------------------------------------------------------

@@ -248,7 +248,8 @@ def test_info_lists_topics_types_and_counts(capsys: pytest.CaptureFixture[str]) 
     code, out, _ = run_cli(capsys, "info", TALKER)
     assert code == 0
     lines = [line.strip() for line in out.splitlines()]
-    assert "Messages:          20" in lines and "Duration:          4.531s" in lines
+    assert "Messages:          20" in lines and "Duration:          4.531096768s" in lines
+    assert lines[-2:] == ["Service:           0", "Service information:"]
     topics = [line.removeprefix("Topic information: ") for line in lines if "Topic: " in line]
     assert topics == [
         "Topic: /topic | Type: std_msgs/msg/String | Count: 10 | Serialization Format: cdr",

@@ -1,22 +1,38 @@
 """``ros2 bag info`` for our bags: :func:`format_info` prints a :class:`~msg_tools.bag.BagInfo` as
-rosbag2's ``format_bag_meta_data`` does."""
+Jazzy's rosbag2 (``rosbag2_py`` ``format_bag_meta_data``, 0.26) does: nanosecond times, topics
+without the service-event topics, and the ``Service:`` lines of the services whose events the bag
+recorded (``<service>/_service_event`` topics of type ``<pkg>/srv/<Name>_Event``)."""
 
 from __future__ import annotations
 
 import time
 
-from msg_tools.bag.metadata import BagInfo
+from msg_tools.bag.metadata import BagInfo, TopicInfo
 
-__all__ = ["format_info"]
+__all__ = ["SERVICE_EVENT_SUFFIX", "format_info", "is_service_event_topic"]
 
 _MONTHS = ("Jan", "Feb", "Mar", "Apr", "May", "Jun", "Jul", "Aug", "Sep", "Oct", "Nov", "Dec")
 _INDENT = " " * 19
+#: What rcl's service introspection appends to a service's name for its event topic.
+SERVICE_EVENT_SUFFIX = "/_service_event"
+_EVENT_TYPE_SUFFIX = "_Event"
+
+
+def is_service_event_topic(name: str, type_name: str) -> bool:
+    """Whether a topic holds a service's introspection events (rosbag2_cpp's rule)."""
+    return (
+        len(name) > len(SERVICE_EVENT_SUFFIX)
+        and name.endswith(SERVICE_EVENT_SUFFIX)
+        and len(type_name) > len(_EVENT_TYPE_SUFFIX)
+        and "/srv/" in type_name
+        and type_name.endswith(_EVENT_TYPE_SUFFIX)
+    )
 
 
 def _seconds(ns: int) -> tuple[int, str]:
-    """(whole seconds, '.mmm') of ``ns``, truncated to milliseconds as rosbag2 does."""
-    ms = ns // 1_000_000
-    return ms // 1000, f"{ms % 1000:03d}"
+    """(whole seconds, nine-digit nanoseconds) of ``ns``, as rosbag2 prints them."""
+    sec = int(ns / 1_000_000_000)  # std::chrono duration_cast truncates towards zero
+    return sec, f"{ns - sec * 1_000_000_000:09d}"
 
 
 def _format_time(ns: int) -> str:
@@ -37,12 +53,27 @@ def _format_size(size: int) -> str:
     return f"{value:.{0 if unit == 0 else 1}f} {units[unit]}"
 
 
-def format_info(info: BagInfo) -> str:
-    """Format ``info`` as ``ros2 bag info`` (rosbag2 ``format_bag_meta_data``) prints it.
+def _topic_line(topic: TopicInfo) -> str:
+    return (
+        f"Topic: {topic.name} | Type: {topic.type} | Count: {topic.message_count} | "
+        f"Serialization Format: {topic.serialization_format}"
+    )
 
-    Times are local, truncated to milliseconds. Deviation: rosbag2 prints the millisecond
-    fraction without zero padding (1.051 s as ``1.51``); here it is always three digits.
-    """
+
+def _service_line(topic: TopicInfo) -> str:
+    name = topic.name[: -len(SERVICE_EVENT_SUFFIX)]
+    type_name = topic.type[: -len(_EVENT_TYPE_SUFFIX)]
+    return (
+        f"Service: {name} | Type: {type_name} | Event Count: {topic.message_count} | "
+        f"Serialization Format: {topic.serialization_format}"
+    )
+
+
+def format_info(info: BagInfo) -> str:
+    """Format ``info`` as ``ros2 bag info`` (Jazzy) prints it, without the final newline ``print``
+    adds. Times are local."""
+    services = [t for t in info.topics if is_service_event_topic(t.name, t.type)]
+    topics = [t for t in info.topics if not is_service_event_topic(t.name, t.type)]
     duration_s, duration_frac = _seconds(info.duration_ns)
     lines = ["", "Files:             " + (("\n" + _INDENT).join(info.files))]
     lines += [
@@ -52,11 +83,9 @@ def format_info(info: BagInfo) -> str:
         f"Duration:          {duration_s}.{duration_frac}s",
         f"Start:             {_format_time(info.start_ns)}",
         f"End:               {_format_time(info.start_ns + info.duration_ns)}",
-        f"Messages:          {info.message_count}",
+        f"Messages:          {info.message_count - sum(s.message_count for s in services)}",
+        "Topic information: " + ("\n" + _INDENT).join(_topic_line(t) for t in topics),
+        f"Service:           {len(services)}",
     ]
-    topics = [
-        f"Topic: {t.name} | Type: {t.type} | Count: {t.message_count} | Serialization Format: {t.serialization_format}"
-        for t in info.topics
-    ]
-    lines.append("Topic information: " + ("\n" + _INDENT).join(topics))
-    return "\n".join(lines) + "\n"
+    service_lines = ("\n" + _INDENT + "  ").join(_service_line(s) for s in services)
+    return "\n".join(lines) + "\nService information: " + (service_lines + "\n" if services else "")
