@@ -20,7 +20,11 @@ from dataclasses import dataclass, field
 
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 
-__all__ = ["LEVEL_NAMES", "FrequencyWindow", "StatusBuilder"]
+__all__ = ["CLOCK_MISMATCH_S", "LEVEL_NAMES", "FrequencyWindow", "StatusBuilder", "clock_mismatch"]
+
+#: A stamp this much (s) older than the node's clock on receipt comes from another clock: no
+#: transport or backlog delays a tactile sample that long (the inputs' queue holds at most 1 s).
+CLOCK_MISMATCH_S = 10.0
 
 LEVEL_NAMES = {
     DiagnosticStatus.OK: "OK",
@@ -34,6 +38,24 @@ _SEVERITY = {
     DiagnosticStatus.ERROR: 2,
     DiagnosticStatus.STALE: 3,
 }
+
+
+def clock_mismatch(delays_s: Iterable[float], use_sim_time: bool) -> str | None:
+    """What to say when the stamps are far behind the node's clock (a bag's stamps against the
+    wall clock: the node needs ``use_sim_time``), or None when they are not."""
+    finite = [d for d in delays_s if d == d]  # NaN: nothing received yet
+    if not finite or max(finite) <= CLOCK_MISMATCH_S:
+        return None
+    delay = max(finite)
+    if use_sim_time:
+        return (
+            f"stamps {delay:.3g} s behind /clock: the clock and the stamps come from different sources "
+            "(is /clock published by the replay of the same bag?)"
+        )
+    return (
+        f"stamps {delay:.3g} s behind the node's clock: they are from another clock (a recorded bag?); "
+        "run this node with -p use_sim_time:=true and replay_node with -p publish_clock:=true"
+    )
 
 
 @dataclass

@@ -28,13 +28,19 @@ before the first /clock message or accepted stamp). A future stamp accepted woul
 every correct stamp after it, and each of those would then reset the filters as a time jump
 backwards. Extra elements of ``JointState.position``/``velocity`` are ignored (one contact per
 message). Inputs that DDS dropped before we took them (best effort: we fell behind) are counted
-as ``<side> lost in transport`` from the publisher's sequence numbers (WARN).
+as ``<side> lost in transport`` from the publisher's sequence numbers (WARN). Stamps more than
+:data:`~kinematic_estimator.diagnostics.CLOCK_MISMATCH_S` behind the node's clock come from another
+clock -- a replayed bag while the node runs without ``use_sim_time`` -- and are a WARN with one log
+line saying so (``clock mismatch``).
 
-Start-up errors -- a parameter out of range, of the wrong type, or a parameter file rcl cannot
-parse -- end the node with one line on stderr and exit code 2; undeclared parameters are ignored,
-as in every ROS node, with a warning naming them. At run time a parameter change is checked in
-the on-set callback (a refused change keeps the old values) and applied in the post-set callback
-(the filters restart), as ros2/demos' ``set_parameters_callback.py`` does.
+Start-up errors -- a parameter out of range, of the wrong type, or a parameter file that is missing
+or rcl cannot parse -- end the node with one line on stderr and exit code 2. An integer stands for
+a double (``bandwidth_hz: 4``). Undeclared parameters are ignored, as in every ROS node, with a
+warning naming them (and the nearest parameter name), and so is a parameter file none of whose
+sections is for this node (:mod:`msg_tools.parameters`; ``msg_tools estimate --params`` reads the
+same files with the same verdicts). At run time a parameter change is checked in the on-set
+callback (a refused change keeps the old values) and applied in the post-set callback (the
+filters restart), as ros2/demos' ``set_parameters_callback.py`` does.
 """
 
 from __future__ import annotations
@@ -49,7 +55,6 @@ from geometry_msgs.msg import PointStamped
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.event_handler import PublisherEventCallbacks
-from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.publisher import Publisher
 from rclpy.qos import QoSProfile
@@ -75,7 +80,7 @@ from kinematic_estimator.core.pipeline import (
     ObjectEstimate,
     Side,
 )
-from kinematic_estimator.diagnostics import FrequencyWindow, StatusBuilder
+from kinematic_estimator.diagnostics import FrequencyWindow, StatusBuilder, clock_mismatch
 from kinematic_estimator.interface import (
     CONFIGURATION_TOPIC,
     DIAGNOSTICS_QOS,
@@ -91,7 +96,8 @@ from kinematic_estimator.interface import (
     SIDES,
     TACTILE_TOPICS,
 )
-from msg_tools.ros_node import descriptor, run_node
+from msg_tools.parameters import parameter_files
+from msg_tools.ros_node import ParameterHelp, ParameterNode, descriptor, run_node
 from msg_tools.transport import SequenceGaps
 
 __all__ = ["EstimatorNode", "StartupError", "main"]
@@ -103,10 +109,10 @@ class StartupError(RuntimeError):
     """The node cannot start as configured (bad parameter file or value)."""
 
 
-class EstimatorNode(Node):
+class EstimatorNode(ParameterNode):
     """The estimator as a ROS node: messages -> :class:`EstimatorPipeline` -> messages."""
 
-    def __init__(self, **node_kwargs: Any) -> None:
+    def __init__(self, parameter_files: Sequence[str] = (), **node_kwargs: Any) -> None:
         super().__init__(NODE_NAME, **node_kwargs)
         self._declare_parameters()
         values = {spec.name: self.get_parameter(spec.name).value for spec in PARAMETERS}
@@ -115,6 +121,7 @@ class EstimatorNode(Node):
             self._pipeline = EstimatorPipeline(estimator_config(self._values))
         except ValueError as exc:
             raise StartupError(str(exc)) from None
+        self.accept_integers_for_doubles()
         self.add_on_set_parameters_callback(self._check_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
         self._last_receipt_ns: list[int | None] = [None, None]
@@ -127,9 +134,10 @@ class EstimatorNode(Node):
         self._reject_logged_ns: dict[str, int] = {}  # steady time of the last log line, by reason
         self._published = 0
         self._positions_only = 0
+        self._clock_mismatch_logged = False
         self._last_estimate: ObjectEstimate | None = None
         self._create_interfaces()
-        self._warn_unknown_parameters()
+        self.warn_about_overrides(parameter_files)
         v = self._values
         self.get_logger().info(
             f"estimating from {v['input_mode']} inputs; r_a={v['arm_radius']} m, "
@@ -138,22 +146,16 @@ class EstimatorNode(Node):
 
     # -- set-up ----------------------------------------------------------------------------
     def _declare_parameters(self) -> None:
+        """Declare every parameter; an override is checked first, in our words (check_parameter)."""
         for spec in PARAMETERS:
-            self.declare_parameter(
+            self.declare_checked(
                 spec.name,
                 spec.default,
                 descriptor(
                     spec.description, spec.default, spec.low, spec.high, spec.choices, spec.length, not spec.dynamic
                 ),
+                check=check_parameter,
             )
-
-    def _warn_unknown_parameters(self) -> None:
-        """Name the overrides (parameter file, -p) that are no parameter of ours: a misspelt name
-        would otherwise leave its parameter at the default without a word."""
-        overrides = getattr(self, "_parameter_overrides", {})  # rclpy keeps them, undeclared ones too
-        unknown = sorted(n for n in overrides if not self.has_parameter(n) and not n.startswith("qos_overrides."))
-        if unknown:
-            self.get_logger().warning(f"ignoring unknown parameter(s): {', '.join(unknown)} (misspelt?)")
 
     def _create_interfaces(self) -> None:
         mode = self._values["input_mode"]
@@ -348,8 +350,20 @@ class EstimatorNode(Node):
             status.merge(DiagnosticStatus.WARN, "inputs rejected")
         if lost:
             status.merge(DiagnosticStatus.WARN, "inputs lost in transport (estimator overloaded?)")
+        self._check_clock(status, self._last_delay_s)
         status.add("time jumps", self._pipeline.counters.time_jumps)
         return status.build()
+
+    def _check_clock(self, status: StatusBuilder, delays_s: Sequence[float]) -> None:
+        """WARN (and one log line when it starts) while the stamps come from another clock than the
+        node's -- without use_sim_time a replayed bag's stamps lag the wall clock by decades."""
+        text = clock_mismatch(delays_s, bool(self.get_parameter("use_sim_time").value))
+        if text is not None:
+            status.merge(DiagnosticStatus.WARN, "stamps from another clock (use_sim_time?)")
+            status.add("clock mismatch", text)
+            if not self._clock_mismatch_logged:
+                self.get_logger().warning(text)
+        self._clock_mismatch_logged = text is not None
 
     def _add_lost(self, status: StatusBuilder, side: Side) -> int:
         """``<side> lost in transport``: what DDS dropped before we could take it (overload)."""
@@ -425,12 +439,13 @@ _FLAG_LEVELS = (
 
 def main(args: list[str] | None = None) -> int:
     """Entry point of ``ros2 run kinematic_estimator estimator_node``."""
+    files = parameter_files(sys.argv if args is None else args)
     return run_node(
-        EstimatorNode,
+        lambda: EstimatorNode(parameter_files=files),
         NODE_NAME,
         "Two-link object kinematics from tactile contact angles. "
         "Run: ros2 run kinematic_estimator estimator_node --ros-args --params-file config/estimator.yaml",
-        epilog="Parameters: " + ", ".join(spec.name for spec in PARAMETERS),
+        parameters=[ParameterHelp(s.name, s.default, s.description, s.low, s.high, s.choices) for s in PARAMETERS],
         args=args,
         startup_errors=(StartupError, ParameterFileError),
     )

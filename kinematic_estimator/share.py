@@ -19,10 +19,15 @@ from pathlib import Path
 
 from msg_tools.ament import share_directories
 
-__all__ = ["PACKAGE", "config_file"]
+__all__ = ["PACKAGE", "config_file", "source_root"]
 
 PACKAGE = "kinematic_estimator"
 _SOURCE_ROOT = Path(__file__).resolve().parents[1]
+
+
+def source_root() -> Path | None:
+    """The checkout this code runs from (the folder of ``package.xml``), or None when installed."""
+    return _SOURCE_ROOT if (_SOURCE_ROOT / "package.xml").is_file() else None
 
 
 def _config_directories() -> list[Path]:

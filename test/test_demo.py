@@ -72,8 +72,9 @@ def test_live_outputs_agree_with_offline_estimate(tmp_path: Path) -> None:
     ``msg_tools estimate`` on the same input bag: the same messages with the same values."""
     import numpy as np
 
-    from kinematic_estimator.core.config import estimator_config, load_parameter_file
+    from kinematic_estimator.core.config import estimator_config
     from kinematic_estimator.offline.estimate import estimate_bag
+    from kinematic_estimator.parameter_file import load_parameter_file
 
     out = tmp_path / "demo"
     result = subprocess.run(

@@ -35,9 +35,10 @@ from test_reliability_support import (
 )
 
 from kinematic_estimator.conversions import ns_to_stamp
-from kinematic_estimator.core.config import ParameterFileError, default_values, load_parameter_file
+from kinematic_estimator.core.config import ParameterFileError, default_values
 from kinematic_estimator.core.pipeline import EstimatorPipeline, Side
 from kinematic_estimator.interface import NODE_NAME, absolute
+from kinematic_estimator.parameter_file import load_parameter_file
 from ros_harness import ROOT, Probe, ros_args, start_node
 
 NEGATIVE_GEOMETRY = (-3.0, -2.25)  # both contacts under the arms: l2 < 0, an impossible hold
@@ -146,7 +147,10 @@ def test_bad_joint_states_are_rejected_counted_and_never_published(probe: Probe,
     assert pairing["published"] == str(len(stamps) - len(bad))
     assert last["geometry"]["samples negative_length"] == str(len(tail))
     assert est.latest_level("geometry") == (DiagnosticStatus.ERROR, "negative link length: angles inconsistent")
-    assert est.latest_level("tactile inputs") == (DiagnosticStatus.WARN, "inputs rejected")
+    assert est.latest_level("tactile inputs") == (
+        DiagnosticStatus.WARN,
+        "inputs rejected; stamps from another clock (use_sim_time?)",  # 1970 stamps, wall clock
+    )
     log = (tmp_path / "estimator.log").read_text()
     assert "is outside +-2 pi" in log and "far ahead of the node clock" in log and "NEGATIVE_LENGTH" in log
 
@@ -255,7 +259,7 @@ def test_node_refuses_files_rcl_cannot_parse_and_never_executes_a_python_tag(tmp
         f"estimator_node:\n  ros__parameters:\n    arm_radius: !!python/object/apply:os.system ['touch {marker}']\n"
     )
     assert_one_line_refusal(run_module(ESTIMATOR, ros_args(params_file=tagged)), "arm_radius")
-    with pytest.raises(ParameterFileError, match="not valid YAML"):  # msg_tools estimate --params: safe_load
+    with pytest.raises(ParameterFileError, match="arm_radius must be a number"):  # msg_tools estimate: rcl's reading
         load_parameter_file(tagged)
     assert not marker.exists()
 

@@ -1,11 +1,12 @@
 """The estimator's parameters: one table, used by the ROS node and by the offline tools alike.
 
 :data:`PARAMETERS` is the single source of truth: the node declares each entry once as a ROS
-parameter (with its description and range as a ``ParameterDescriptor``), and
-:func:`load_parameter_file` validates a ``config/estimator.yaml``-style file against the same
-entries, so online (``estimator_node``) and offline (``msg_tools estimate``) runs are configured
-identically. :func:`estimator_config` turns validated values into the typed
-:class:`EstimatorConfig` the pipeline consumes.
+parameter (with its description and range as a ``ParameterDescriptor``), and the offline tools
+read the same files through rcl (:mod:`kinematic_estimator.parameter_file`); both check every
+value with :func:`check_parameter`, so online (``estimator_node``) and offline (``msg_tools
+estimate``) runs are configured identically and refuse the same values in the same words.
+:func:`estimator_config` turns validated values into the typed :class:`EstimatorConfig` the
+pipeline consumes.
 """
 
 from __future__ import annotations
@@ -13,10 +14,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
-
-import yaml
 
 from kinematic_estimator.core.differentiation import MODELS, FilterConfig
 from kinematic_estimator.core.kinematics import ArmGeometry
@@ -30,7 +28,6 @@ __all__ = [
     "check_parameter",
     "default_values",
     "estimator_config",
-    "load_parameter_file",
 ]
 
 INPUT_MODES = ("angle", "point")
@@ -207,52 +204,6 @@ def _number(name: str, value: Any) -> float:
     if isinstance(value, bool) or not isinstance(value, int | float):
         raise ParameterFileError(f"{name} must be a number, got {value!r}")
     return float(value)
-
-
-def load_parameter_file(path: str | Path, node_name: str = "estimator_node") -> dict[str, Any]:
-    """Read a ROS 2 parameter file (``<node>: ros__parameters: ...`` or ``/**:``) and validate it.
-
-    Nested YAML mappings are flattened with dots (``filter: {noise_rad: ..}`` -> ``filter.noise_rad``),
-    as ROS does. Keys for other nodes are ignored; ``use_sim_time`` is accepted and ignored here.
-
-    Returns:
-        Every parameter's value (defaults where the file is silent), keyed by name.
-
-    Raises:
-        ParameterFileError: missing or unreadable file, malformed YAML, unknown name, bad value.
-    """
-    path = Path(path)
-    try:
-        document = yaml.safe_load(path.read_text())
-    except OSError as exc:
-        raise ParameterFileError(f"cannot read parameter file {path}: {exc.strerror}") from exc
-    except yaml.YAMLError as exc:
-        raise ParameterFileError(f"parameter file {path} is not valid YAML: {exc}") from exc
-    values = default_values()
-    for key in (node_name, f"/{node_name}", "/**"):
-        section = document.get(key) if isinstance(document, Mapping) else None
-        if section is None:
-            continue
-        if not isinstance(section, Mapping) or not isinstance(section.get("ros__parameters"), Mapping):
-            raise ParameterFileError(f"{path}: '{key}' must hold a 'ros__parameters' mapping")
-        for name, value in _flatten(section["ros__parameters"]).items():
-            if name != "use_sim_time":
-                try:
-                    values[name] = check_parameter(name, value)
-                except ParameterFileError as exc:
-                    raise ParameterFileError(f"{path}: {exc}") from None
-    return values
-
-
-def _flatten(mapping: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
-    flat: dict[str, Any] = {}
-    for key, value in mapping.items():
-        name = f"{prefix}{key}"
-        if isinstance(value, Mapping):
-            flat.update(_flatten(value, f"{name}."))
-        else:
-            flat[name] = value
-    return flat
 
 
 @dataclass(frozen=True)

@@ -28,7 +28,7 @@ import numpy as np
 
 import kinematic_estimator
 import msg_tools
-from kinematic_estimator.core.config import estimator_config, load_parameter_file
+from kinematic_estimator.core.config import estimator_config
 from kinematic_estimator.interface import (
     CONFIGURATION_TOPIC,
     DIAGNOSTICS_TOPIC,
@@ -39,7 +39,9 @@ from kinematic_estimator.interface import (
 from kinematic_estimator.offline.evaluate import Evaluation, evaluate_bag
 from kinematic_estimator.offline.resume_replay import resume_when_ready
 from kinematic_estimator.offline.synth import load_scenario, tactile_topics, write_bag
-from kinematic_estimator.share import config_file
+from kinematic_estimator.parameter_file import load_parameter_file
+from kinematic_estimator.share import config_file, source_root
+from msg_tools.arguments import HelpFormatter, number
 from msg_tools.bag import BagReader
 from msg_tools.processes import ProcessGroup, ros_env
 from msg_tools.stamps import stamp_to_ns
@@ -52,11 +54,14 @@ __all__ = [
     "TACTILE",
     "DemoSummary",
     "child_env",
+    "clear_demo_output",
+    "default_out_dir",
     "estimator_args",
     "is_demo_output",
     "main",
     "replay_args",
     "run_pipeline",
+    "shown",
     "synthesise",
 ]
 
@@ -99,18 +104,45 @@ class DemoSummary:
     failures: list[str] = field(default_factory=list)
 
 
+def _is_demo_entry(entry: Path) -> bool:
+    """One of the things a demo run writes into its output folder: a bag of its own, a log, the figure."""
+    if entry.is_symlink():
+        return False
+    if entry.name in ("input", "recorded") and entry.is_dir():
+        return all(f.is_file() and (f.suffix == ".mcap" or f.name == "metadata.yaml") for f in entry.iterdir())
+    return entry.is_file() and (entry.suffix == ".log" or entry.name == "fig4.png")
+
+
 def is_demo_output(folder: Path) -> bool:
-    """True for a folder holding only what a demo run writes there (so it may be replaced)."""
+    """True for a folder holding only what a demo run writes there (so its contents may be replaced)."""
     if not folder.is_dir() or folder.is_symlink():
         return False
+    return all(_is_demo_entry(entry) for entry in folder.iterdir())
+
+
+def clear_demo_output(folder: Path) -> None:
+    """Remove a previous run's files from ``folder`` (checked with :func:`is_demo_output`); the
+    folder itself stays, so not even an empty folder of the user's is deleted."""
     for entry in folder.iterdir():
-        bag = entry.name in ("input", "recorded") and entry.is_dir() and not entry.is_symlink()
-        if bag and all(f.is_file() and (f.suffix == ".mcap" or f.name == "metadata.yaml") for f in entry.iterdir()):
-            continue
-        if entry.is_file() and (entry.suffix == ".log" or entry.name == "fig4.png"):
-            continue
-        return False
-    return True
+        if entry.is_dir():
+            shutil.rmtree(entry)
+        else:
+            entry.unlink()
+
+
+def default_out_dir() -> Path:
+    """``out/demo`` of the checkout this runs from (wherever it is started), else of the working folder."""
+    root = source_root()
+    return (root if root is not None else Path()) / "out" / "demo"
+
+
+def shown(path: Path) -> Path:
+    """``path`` as the user reads it best: relative to the working folder when inside it."""
+    absolute_path = path.absolute()
+    try:
+        return absolute_path.relative_to(Path.cwd())
+    except ValueError:
+        return absolute_path
 
 
 def child_env(domain_id: int) -> dict[str, str]:
@@ -288,21 +320,46 @@ def format_summary(summary: DemoSummary, out_dir: Path) -> str:
     return "\n".join(lines)
 
 
+def _domain_id(text: str) -> int:
+    """ROS_DOMAIN_ID: 0..101 are valid for every DDS vendor's port mapping."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if not 0 <= value <= 101:
+        raise argparse.ArgumentTypeError(f"must be a whole number from 0 to 101, got {text!r}")
+    return value
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="scripts/demo", description=__doc__.split("\n\n")[0])
-    parser.add_argument(
-        "--out", type=Path, default=Path("out") / "demo", help="output folder (a previous demo's is replaced)"
+    parser = argparse.ArgumentParser(
+        prog="scripts/demo", description=__doc__.split("\n\n")[0], formatter_class=HelpFormatter
     )
-    parser.add_argument("--rate", type=float, default=1.0, help="replay speed factor")
-    parser.add_argument("--domain-id", type=int, default=1 + os.getpid() % 100, help="ROS_DOMAIN_ID for the run")
+    parser.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="output folder, relative to the working folder; a previous demo's output there is replaced, "
+        "anything else is refused (default: out/demo of the checkout)",
+    )
+    parser.add_argument("--rate", type=number(0.0, above=True, high=100.0), default=1.0, help="replay speed factor")
+    parser.add_argument(
+        "--domain-id", type=_domain_id, default=1 + os.getpid() % 100, help="ROS_DOMAIN_ID for the run (0-101)"
+    )
     args = parser.parse_args(argv)
     started = time.monotonic()
-    if args.out.exists():
+    args.out = shown(args.out if args.out is not None else default_out_dir())
+    if args.out.exists() or args.out.is_symlink():
         if not is_demo_output(args.out):
-            print(f"[demo] {args.out} exists and is not a demo's output folder: not replacing it", file=sys.stderr)
+            print(
+                f"[demo] {args.out.absolute()} exists and is not a demo's output folder: not replacing it "
+                "(choose another --out)",
+                file=sys.stderr,
+            )
             return 2
-        shutil.rmtree(args.out)
-    args.out.mkdir(parents=True)
+        clear_demo_output(args.out)
+    else:
+        args.out.mkdir(parents=True)
     env = child_env(args.domain_id)
     try:
         run_pipeline(args.out, env, args.rate)

@@ -37,12 +37,14 @@ from kinematic_estimator.interface import (
     LEFT_OFFSET_TOPIC,
     LEFT_OFFSET_TYPE,
     OUTPUT_TYPES,
+    TACTILE_TOPICS,
     TACTILE_TYPES,
     absolute,
 )
 from kinematic_estimator.offline.output_encoder import OutputEncoder
-from kinematic_estimator.offline.synth import tactile_topics
-from msg_tools.bag import BagReader, BagWriter, RawMessage, decode_message
+from kinematic_estimator.offline.topics import Remapping, check_tactile_inputs
+from msg_tools.arguments import check_not_an_input
+from msg_tools.bag import BagReader, BagWriter, RawMessage, bag_info, decode_message
 from msg_tools.errors import BagError
 from msg_tools.typesupport import get_message_class
 
@@ -74,16 +76,17 @@ def _inputs(
     config: EstimatorConfig,
     summary: EstimateSummary,
     passthrough: Callable[[RawMessage], None],
+    remapping: Remapping,
 ) -> Iterator[_Input]:
     """Decode the tactile and offset messages of the bag into the pipeline's inputs.
 
     Ground-truth messages go to ``passthrough`` as they come, so the output keeps log-time order.
     """
     mode = config.input_mode
-    right, left = tactile_topics(mode)
+    right, left = (remapping.topic(name) for name in TACTILE_TOPICS[mode])
     sides = {right: Side.RIGHT, left: Side.LEFT}
     tactile_class = get_message_class(TACTILE_TYPES[mode])
-    offset_topic, offset_class = absolute(LEFT_OFFSET_TOPIC), get_message_class(LEFT_OFFSET_TYPE)
+    offset_topic, offset_class = remapping.topic(LEFT_OFFSET_TOPIC), get_message_class(LEFT_OFFSET_TYPE)
     truth = _GROUND_TRUTH_PREFIX
     for raw in reader.messages():
         if raw.topic in sides:
@@ -178,18 +181,27 @@ def estimate_bag(
     offline: bool = False,
     overwrite: bool = False,
     progress: Callable[[int, int], None] | None = None,
+    remapping: Remapping | None = None,
 ) -> EstimateSummary:
     """Run the estimator over ``in_bag`` and write its outputs (plus any ground truth) to ``out_bag``.
 
+    ``remapping`` names the bag topics of the node's inputs and outputs (default: the node's names
+    in the root namespace). ``out_bag`` may never be, hold or lie inside ``in_bag``.
+
     Raises:
-        BagError: the input cannot be read (what was estimated before the damage is kept).
+        BagError: the input cannot be read (what was estimated before the damage is kept), or it
+            lacks the tactile inputs (nothing is written then).
+        ValueError: ``out_bag`` would overwrite ``in_bag``.
     """
+    remapping = remapping or Remapping()
+    check_not_an_input(out_bag, [in_bag])
+    check_tactile_inputs(bag_info(in_bag), config.input_mode, remapping)
     summary = EstimateSummary()
     pipeline = EstimatorPipeline(config)
     encoder = OutputEncoder(config.base_frame_id, config.geometry, config.publish_markers)
     with BagReader(in_bag) as reader, BagWriter(out_bag, overwrite=overwrite) as writer:
         total = reader.info.message_count
-        topics = {topic: absolute(topic) for topic in OUTPUT_TYPES}
+        topics = {topic: remapping.topic(topic) for topic in OUTPUT_TYPES}
         for topic, type_name in OUTPUT_TYPES.items():
             writer.add_topic(topics[topic], type_name)
         truth_topics = [t for t in reader.info.topics if t.name.startswith(_GROUND_TRUTH_PREFIX)]
@@ -199,7 +211,7 @@ def estimate_bag(
         def copy(raw: RawMessage) -> None:
             writer.write_raw(raw.topic, raw.data, raw.log_time_ns, raw.publish_time_ns)
 
-        inputs = _counted(_inputs(reader, config, summary, copy), progress, total)
+        inputs = _counted(_inputs(reader, config, summary, copy, remapping), progress, total)
         samples = _offline(pipeline, inputs) if offline else _online(pipeline, inputs)
         for batch in _batches(samples, BATCH):
             for estimate in pipeline.solve(batch):

@@ -357,8 +357,8 @@ def evaluate_bag(
         truth_prefix: namespace of the ground truth's topics of the same names and types.
 
     Raises:
-        EvaluationError: no estimator topics, no ground truth, topics of the wrong type, or no
-            estimate whose stamp matches a ground-truth stamp.
+        EvaluationError: no estimator topics, no ground truth, topics of the wrong type, no
+            estimate whose stamp matches a ground-truth stamp, or ``skip_s`` past every match.
         BagError: a missing or damaged bag.
         ValueError: a negative or non-finite ``skip_s``.
     """
@@ -369,10 +369,11 @@ def evaluate_bag(
     matchers = {kind: _Matcher(*topics, horizon_ns) for kind, topics in pairs.items()}
     routes = {topic: (kind, side) for kind, topics in pairs.items() for side, topic in enumerate(topics)}
     accumulator = _Accumulator()
-    skip_ns, first_ns = round(skip_s * 1e9), None
+    skip_ns, first_ns, last_ns = round(skip_s * 1e9), None, None
     with BagReader(bag, topics=list(routes)) as reader:
         for stamp_ns, kind, side, sample in _samples(reader.decoded(), routes):
             first_ns = stamp_ns if first_ns is None else first_ns
+            last_ns = stamp_ns if last_ns is None else max(last_ns, stamp_ns)
             matcher = matchers[kind]
             pair = matcher.add(side, stamp_ns, sample)
             if pair is None:
@@ -389,6 +390,11 @@ def evaluate_bag(
     if not any(c.matched for c in counts):
         summary = "; ".join(f"{c.estimate_topic}: {c.estimates}, {c.truth_topic}: {c.truth}" for c in counts)
         raise EvaluationError(f"{bag}: no estimate has the header stamp of a ground-truth message ({summary})")
+    if all(c.matched == c.skipped for c in counts) and first_ns is not None and last_ns is not None:
+        raise EvaluationError(
+            f"{bag}: skipping the first {skip_s:g} s leaves nothing to score: the stamps span "
+            f"{(last_ns - first_ns) * 1e-9:.3f} s ({first_ns * 1e-9:.3f} s to {last_ns * 1e-9:.3f} s)"
+        )
     present = np.zeros(len(QUANTITIES), dtype=bool)
     for kind in pairs:
         present[_SAMPLERS[kind][1]] = True

@@ -35,7 +35,6 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import Circle
 from numpy.typing import NDArray
 
-from kinematic_estimator.core.config import load_parameter_file
 from kinematic_estimator.interface import JOINT_NAMES
 from kinematic_estimator.offline.evaluate import (
     ESTIMATE_PREFIX,
@@ -44,6 +43,7 @@ from kinematic_estimator.offline.evaluate import (
     kind_topics,
     passive_joint_sample,
 )
+from kinematic_estimator.parameter_file import load_parameter_file
 from kinematic_estimator.share import config_file
 from msg_tools.bag import BagReader, BagWarning
 from msg_tools.errors import BagError
@@ -74,6 +74,7 @@ _WORDS = {
     "velocity": ("roll linear velocity", "joint relative velocity", "sliding velocity"),
     "acceleration": ("roll linear acceleration", "joint relative acceleration", "sliding acceleration"),
 }
+_PLURAL = {"position": "positions", "velocity": "velocities", "acceleration": "accelerations"}
 _COLUMN = {name: i for i, name in enumerate(JOINT_NAMES)}
 _COLOURS = ("tab:blue", "tab:orange", "tab:green")
 _FIXED_ARM_TOLERANCE_M = 1e-3
@@ -149,6 +150,7 @@ class _BagData:
     passive_joint: _Track = field(default_factory=lambda: _Track(2))
     truth_configuration: _Track = field(default_factory=lambda: _Track(len(JOINT_NAMES)))
     truth_passive_joint: _Track = field(default_factory=lambda: _Track(2))
+    topics: dict[str, str] = field(default_factory=dict)  # estimate topic by kind, for the empty-panel note
 
     @property
     def has_truth(self) -> bool:
@@ -176,7 +178,7 @@ def _read(bag: str | os.PathLike[str], estimate_prefix: str, truth_prefix: str) 
     estimates = list(routes)[:2]
     if not any(topic in present for topic in estimates):
         raise PlotError(f"{bag}: no estimator outputs ({' or '.join(estimates)}); run 'msg_tools estimate' first")
-    data = _BagData()
+    data = _BagData(topics=estimate)
     with BagReader(bag, topics=present) as reader:
         for raw, msg in reader.decoded():
             name, sampler = routes[raw.topic]
@@ -216,9 +218,18 @@ def _darker(colour: str, factor: float = 0.6) -> tuple[float, float, float]:
     return tuple(factor * c for c in to_rgb(colour))  # type: ignore[return-value]
 
 
+def _say_empty(ax: Axes, topic: str) -> None:
+    """Write in the middle of an empty panel which topic the bag lacks."""
+    ax.text(
+        0.5, 0.5, f"no {topic} in the bag", transform=ax.transAxes, ha="center", va="center", color="0.4", fontsize=10
+    )
+
+
 def _plot_link(ax: Axes, data: _BagData, link: int, order: int, kind: str, geometry: Geometry, t0: int) -> None:
     """Panel (a) or (b): r_a theta_i, l_i, d_i (or their derivatives) of link ``link`` (1 or 2)."""
     tracks = (data.configuration, data.truth_configuration)
+    if not len(data.configuration):
+        _say_empty(ax, data.topics["configuration"])
     for colour, word, name in zip(_COLOURS, _WORDS[kind], ("theta", "l", "d"), strict=True):
         scale = geometry.arm_radius_m if name == "theta" else 1.0
         label = f"{word} {_symbol(order, name, link)}"
@@ -231,6 +242,8 @@ def _plot_link(ax: Axes, data: _BagData, link: int, order: int, kind: str, geome
 def _plot_joint(ax: Axes, data: _BagData, order: int, kind: str, t0: int) -> None:
     """Panel (c): the passive joint's components p3x, p3y (or their derivatives)."""
     tracks = (data.passive_joint, data.truth_passive_joint)
+    if not len(data.passive_joint):
+        _say_empty(ax, data.topics["passive_joint"])
     for colour, axis, column in ((_COLOURS[0], "x", 0), (_COLOURS[2], "y", 1)):
         label = rf"${_DOTS[order]}{{p}}_{{3{axis}}}$"
         _plot_series(ax, tracks, column, order, (colour, 1.0, label), t0)
@@ -305,7 +318,7 @@ def _plot_configurations(ax: Axes, fig: Figure, data: _BagData, geometry: Geomet
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     ax.set_title(f"(d) object configurations ({len(snaps)} snapshots)")
-    ax.legend(handles=_configuration_legend(data.has_truth), loc="upper right", fontsize=8)
+    _legend_below(ax, _configuration_legend(data.has_truth))
     fig.colorbar(mappable, ax=ax, label="time (s)", fraction=0.05, pad=0.02)
 
 
@@ -361,13 +374,19 @@ def build_figure(
     for ax in (axes[0, 0], axes[0, 1], axes[1, 0]):
         ax.set_xlabel(f"time (s) since {t0 * 1e-9:.3f} s")
         ax.grid(True, alpha=0.3)
-        ax.legend(handles=[*ax.get_legend_handles_labels()[0], *_style_handles(data.has_truth)], fontsize=8)
+        _legend_below(ax, [*ax.get_legend_handles_labels()[0], *_style_handles(data.has_truth)])
     _plot_configurations(axes[1, 1], fig, data, geometry, t0)
     truth = "estimate (solid) vs ground truth (dashed)" if data.has_truth else "estimate (no ground truth in the bag)"
-    fig.suptitle(f"{Path(bag).name}: {kind}s, {truth}")
+    fig.suptitle(f"{Path(bag).name}: {_PLURAL[kind]}, {truth}")
     fig.text(0.005, 0.003, _footnote(geometry), fontsize=7.5, color="0.3", ha="left", va="bottom")
     fig.get_layout_engine().set(rect=(0.0, 0.02, 1.0, 0.98))
     return fig
+
+
+def _legend_below(ax: Axes, handles: list[Any]) -> None:
+    """The panel's legend under its axes, never over its data."""
+    if handles:
+        ax.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, -0.14), ncol=3, fontsize=8, frameon=False)
 
 
 def _style_handles(with_truth: bool) -> list[Line2D]:
@@ -396,8 +415,16 @@ def plot_bag(
     """Draw the paper's Fig. 4 from ``bag`` into the image ``output`` (PNG, 1440x1080 px); returns its path.
 
     ``options`` go to :func:`build_figure` (``estimate_prefix``, ``truth_prefix``).
+
+    Raises:
+        ValueError: ``output`` names no image format matplotlib writes (checked before the bag is read).
     """
-    fig = build_figure(bag, kind=kind, params=params, **options)
     path = Path(output)
+    formats = FigureCanvasAgg(Figure()).get_supported_filetypes()
+    if path.suffix.lstrip(".").lower() not in formats:
+        raise ValueError(
+            f"{output}: not an image file name; end it in one of {', '.join('.' + f for f in sorted(formats))}"
+        )
+    fig = build_figure(bag, kind=kind, params=params, **options)
     fig.savefig(path, dpi=DPI)
     return path

@@ -15,7 +15,7 @@ names, and :data:`~kinematic_estimator.interface.GROUND_TRUTH_TOPICS`.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -43,9 +43,12 @@ from kinematic_estimator.interface import (
     absolute,
 )
 from msg_tools.bag import BagWriter
+from msg_tools.errors import yaml_error_text
 
 __all__ = [
     "ARM_FRAMES",
+    "MAX_RATE_HZ",
+    "MAX_SAMPLES",
     "Scenario",
     "SineTerm",
     "Trajectory",
@@ -59,6 +62,12 @@ __all__ = [
 
 #: frame_id of the tactile messages (right, left): each sensor reports in its arm's frame.
 ARM_FRAMES = ("right_arm", "left_arm")
+#: The fastest sample rate synthesised (stamps are whole nanoseconds; tactile sensors run far slower).
+MAX_RATE_HZ = 100_000.0
+#: The most samples per sensor one bag holds: the whole trajectory is computed in memory first
+#: (about 0.5 kB a sample, so ~5 GB at this size).
+MAX_SAMPLES = 10_000_000
+_PROGRESS_EVERY = 1000
 
 
 def tactile_topics(input_mode: str, namespace: str = "") -> tuple[str, str]:
@@ -95,14 +104,30 @@ class Scenario:
     input_mode: str = "angle"
 
     def __post_init__(self) -> None:
+        for name in ("rate_hz", "duration_s", "start_time_s", "noise_rad", "jitter_s"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+                raise ValueError(f"{name} must be a finite number, got {value!r}")
         if not (self.rate_hz > 0 and self.duration_s > 0 and self.start_time_s > 0):
             raise ValueError("rate_hz, duration_s and start_time_s must be > 0")
+        if self.rate_hz > MAX_RATE_HZ:
+            raise ValueError(f"rate_hz {self.rate_hz:g} is above the {MAX_RATE_HZ:g} Hz this synthesises")
+        if not 1 <= self.samples <= MAX_SAMPLES:
+            raise ValueError(
+                f"duration_s {self.duration_s:g} at rate_hz {self.rate_hz:g} gives {self.samples:,} samples per "
+                f"sensor; it must give 1 to {MAX_SAMPLES:,} (at least 1/rate_hz = {1 / self.rate_hz:g} s)"
+            )
         if self.noise_rad < 0 or self.jitter_s < 0:
             raise ValueError("noise_rad and jitter_s must be >= 0")
         if self.jitter_s * 2 >= 1.0 / self.rate_hz:
             raise ValueError("jitter_s must be below half the sample period, or stamps could reorder")
         if self.input_mode not in INPUT_MODES:
             raise ValueError(f"input_mode must be one of {', '.join(INPUT_MODES)}")
+
+    @property
+    def samples(self) -> int:
+        """Samples per sensor: ``round(duration_s * rate_hz)``."""
+        return round(self.duration_s * self.rate_hz)
 
     @property
     def moving_arms(self) -> bool:
@@ -139,7 +164,7 @@ def _integrate(terms: tuple[SineTerm, ...], t: NDArray[np.float64]) -> tuple[NDA
 
 def trajectory(scenario: Scenario, left_arm_offset_m: tuple[float, float]) -> Trajectory:
     """Sample the scenario exactly at ``rate_hz`` for ``duration_s`` (noise and jitter seeded)."""
-    count = round(scenario.duration_s * scenario.rate_hz)
+    count = scenario.samples
     nominal_ns = round(scenario.start_time_s * 1e9) + np.round(np.arange(count) * 1e9 / scenario.rate_hz).astype(
         np.int64
     )
@@ -203,8 +228,16 @@ def _tactile_messages(scenario: Scenario, traj: Trajectory, index: int, arm_radi
     return iter(sorted(out, key=lambda item: item[2]))
 
 
-def write_bag(path: str | Path, scenario: Scenario, config: EstimatorConfig, overwrite: bool = False) -> int:
+def write_bag(
+    path: str | Path,
+    scenario: Scenario,
+    config: EstimatorConfig,
+    overwrite: bool = False,
+    progress: Callable[[int, int], None] | None = None,
+) -> int:
     """Write the scenario as a bag: tactile inputs (noisy), optional arm offset, exact ground truth.
+
+    ``progress(done, total)`` is called every few thousand samples while writing.
 
     Returns:
         The number of samples (per sensor).
@@ -220,7 +253,10 @@ def write_bag(path: str | Path, scenario: Scenario, config: EstimatorConfig, ove
             writer.add_topic(offset_topic, LEFT_OFFSET_TYPE)
         writer.add_topic(GROUND_TRUTH_TOPICS[0], CONFIGURATION_TYPE)
         writer.add_topic(GROUND_TRUTH_TOPICS[1], PASSIVE_JOINT_TYPE)
+        total = len(traj.stamps_ns)
         for i, stamp_ns in enumerate(traj.stamps_ns.tolist()):
+            if progress is not None and i % _PROGRESS_EVERY == 0:
+                progress(i, total)
             if scenario.moving_arms:
                 offset = PointStamped(
                     header=Header(stamp=conversions.ns_to_stamp(stamp_ns), frame_id=frame),
@@ -233,6 +269,8 @@ def write_bag(path: str | Path, scenario: Scenario, config: EstimatorConfig, ove
             args = (stamp_ns, frame, traj.theta[i], traj.theta_rate[i], traj.theta_accel[i], row)
             writer.write(GROUND_TRUTH_TOPICS[0], conversions.configuration_message(*args), stamp_ns)
             writer.write(GROUND_TRUTH_TOPICS[1], conversions.passive_joint_message(*args), stamp_ns)
+        if progress is not None:
+            progress(total, total)
     return len(traj.stamps_ns)
 
 
@@ -243,16 +281,43 @@ def scenario_from_mapping(values: Mapping[str, Any]) -> Scenario:
     if unknown:
         raise ValueError(f"unknown scenario keys: {', '.join(sorted(unknown))}; known: {', '.join(sorted(known))}")
     kwargs = dict(values)
-    for key in ("theta_accel_terms", "offset_accel_terms"):
+    for key in ("theta_accel_terms", "offset_accel_terms", "theta0_rad"):
         if key in kwargs:
-            kwargs[key] = tuple(tuple(SineTerm(*term) for term in side) for side in kwargs[key])
-    for key in ("theta0_rad",):
-        if key in kwargs:
-            kwargs[key] = tuple(float(v) for v in kwargs[key])
+            kwargs[key] = _pair(key, kwargs[key])
     return Scenario(**kwargs)
 
 
+def _pair(key: str, value: Any) -> tuple:
+    """A scenario field that holds two entries (right, left or x, y): angles, or lists of sine terms."""
+    try:
+        if key == "theta0_rad":
+            pair = tuple(float(v) for v in value)
+        else:
+            pair = tuple(tuple(SineTerm(*(float(v) for v in term)) for term in side) for side in value)
+        if len(pair) != 2:
+            raise ValueError(f"{len(pair)} entries")
+    except (TypeError, ValueError) as exc:
+        shape = "[a, b]" if key == "theta0_rad" else "[[[amplitude, frequency_hz, phase_rad], ...], [...]]"
+        raise ValueError(f"{key} must be two entries, {shape}; got {value!r} ({exc})") from None
+    return pair
+
+
 def load_scenario(path: str | Path) -> Scenario:
-    """Read ``config/scenario.yaml`` (key ``scenario``) with safe YAML loading."""
-    document = yaml.safe_load(Path(path).read_text()) or {}
-    return scenario_from_mapping(document.get("scenario", {}))
+    """Read ``config/scenario.yaml`` (key ``scenario``) with safe YAML loading.
+
+    Raises:
+        ValueError: unreadable, not YAML, or not a valid scenario (the message names the file).
+    """
+    try:
+        document = yaml.safe_load(Path(path).read_text(encoding="utf-8")) or {}
+    except OSError as exc:
+        raise ValueError(f"cannot read scenario file {path}: {exc.strerror}") from None
+    except yaml.YAMLError as exc:
+        raise ValueError(f"scenario file {path} is not valid YAML: {yaml_error_text(exc)}") from None
+    section = document.get("scenario", {}) if isinstance(document, Mapping) else None
+    if not isinstance(section, Mapping):
+        raise ValueError(f"scenario file {path}: expected a mapping 'scenario: {{rate_hz: ..., ...}}'")
+    try:
+        return scenario_from_mapping(section)
+    except ValueError as exc:
+        raise ValueError(f"scenario file {path}: {exc}") from None

@@ -5,31 +5,65 @@
 package is installed (pip or colcon), without importing the estimator itself::
 
     msg_tools synth OUT_BAG [--scenario FILE] [--params FILE] [--rate HZ] [--duration S] [--noise RAD] ...
-    msg_tools estimate IN_BAG OUT_BAG [--params FILE] [--offline]
+    msg_tools estimate IN_BAG OUT_BAG [--params FILE] [-p NAME:=VALUE] [-r NAME:=TOPIC] [--offline]
     msg_tools evaluate BAG [--skip S]
     msg_tools plot BAG -o FIG.png [--kind acceleration|velocity|position]
 
 The default parameter and scenario files are the package's own
-(:func:`~kinematic_estimator.share.config_file`). Each verb imports what it needs when it runs
-(matplotlib only for ``plot``), so listing the verbs stays cheap.
+(:func:`~kinematic_estimator.share.config_file`). Parameter files and ``-p`` are read as
+``estimator_node`` reads them (:mod:`kinematic_estimator.parameter_file`), ``-r`` remaps as the
+node's ``--ros-args -r`` does (:mod:`kinematic_estimator.offline.topics`). Every value is checked
+where it is parsed, and errors name the option as typed. No output may overwrite an input; an
+existing output is replaced only with ``--overwrite``. Each verb imports what it needs when it
+runs (matplotlib only for ``plot``), so listing the verbs stays cheap.
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
+from typing import Any
 
 from kinematic_estimator.core.config import INPUT_MODES
+from msg_tools.arguments import check_not_an_input, check_output, number, remap
 from msg_tools.verb import Verb
 
 __all__ = ["EstimateVerb", "EvaluateVerb", "PlotVerb", "SynthVerb"]
 
+_MOVING_ARMS = ((0.05, 0.3), (0.03, 0.2, 0.7))  # SineTerm arguments of the left arm's x and y motion
 
-def _load_config(params: str | None):  # -> EstimatorConfig
-    from kinematic_estimator.core.config import estimator_config, load_parameter_file
+
+def _add_parameter_options(parser: argparse.ArgumentParser, what: str) -> None:
+    parser.add_argument(
+        "--params",
+        metavar="FILE",
+        action="append",
+        default=[],
+        help=f"estimator_node parameter file for {what}, read as the node reads it; repeatable "
+        "(default: the package's config/estimator.yaml)",
+    )
+    parser.add_argument(
+        "-p",
+        "--param",
+        metavar="NAME:=VALUE",
+        action="append",
+        default=[],
+        help="one parameter, as the node's --ros-args -p NAME:=VALUE (after the files); repeatable",
+    )
+
+
+def _load_config(args: argparse.Namespace, remapping: Any = None):  # -> EstimatorConfig
+    from kinematic_estimator.core.config import estimator_config
+    from kinematic_estimator.parameter_file import load_parameters
     from kinematic_estimator.share import config_file
 
-    return estimator_config(load_parameter_file(params or config_file("estimator.yaml")))
+    files = args.params or [config_file("estimator.yaml")]
+    where = {} if remapping is None else {"node_name": remapping.node_name, "namespace": remapping.namespace}
+    values = load_parameters(files, args.param, **where)
+    try:
+        return estimator_config(values)
+    except ValueError as exc:
+        raise ValueError(f"{', '.join(map(str, files))}: {exc}") from None
 
 
 class SynthVerb(Verb):
@@ -38,28 +72,35 @@ class SynthVerb(Verb):
     help = "synthesise the paper's scenario as a bag, with ground truth"
 
     def add_arguments(self, parser: argparse.ArgumentParser) -> None:
-        parser.add_argument("out_bag")
-        parser.add_argument("--scenario", help="scenario YAML (default: config/scenario.yaml)")
+        from kinematic_estimator.offline.synth import MAX_RATE_HZ
+
+        parser.add_argument("out_bag", metavar="OUT_BAG", help="the bag directory to write")
+        parser.add_argument("--scenario", metavar="FILE", help="scenario YAML (default: config/scenario.yaml)")
+        _add_parameter_options(parser, "the geometry")
         parser.add_argument(
-            "--params", help="estimator parameter file for the geometry (default: config/estimator.yaml)"
+            "--rate", type=number(0.0, above=True, high=MAX_RATE_HZ), metavar="HZ", help="sample rate (Hz)"
         )
-        parser.add_argument("--rate", type=float, help="sample rate (Hz)")
-        parser.add_argument("--duration", type=float, help="duration (s)")
-        parser.add_argument("--noise", type=float, help="Gaussian noise on the angles, std (rad)")
-        parser.add_argument("--seed", type=int, help="noise seed")
-        parser.add_argument("--jitter", type=float, help="uniform stamp jitter per sensor, +- (s)")
+        parser.add_argument("--duration", type=number(0.0, above=True), metavar="S", help="duration (s)")
+        parser.add_argument("--noise", type=number(0.0), metavar="RAD", help="Gaussian noise on the angles, std (rad)")
+        parser.add_argument("--seed", type=_seed, metavar="N", help="noise seed (a whole number >= 0)")
+        parser.add_argument("--jitter", type=number(0.0), metavar="S", help="uniform stamp jitter per sensor, +- (s)")
         parser.add_argument("--input-mode", choices=INPUT_MODES, help="JointState angles or PointStamped contacts")
         parser.add_argument("--moving-arms", action="store_true", help="move the left arm (publishes arms/left_offset)")
-        parser.add_argument("--overwrite", action="store_true")
+        parser.add_argument("--overwrite", action="store_true", help="replace OUT_BAG if it is a bag")
 
     def main(self, args: argparse.Namespace) -> int:
         import dataclasses
+        from pathlib import Path
 
-        from kinematic_estimator.offline.synth import SineTerm, load_scenario, write_bag
+        from kinematic_estimator.offline.synth import MAX_SAMPLES, SineTerm, load_scenario, write_bag
         from kinematic_estimator.share import config_file
+        from msg_tools.progress import TerminalProgress
 
-        scenario = load_scenario(args.scenario or config_file("scenario.yaml"))
-        overrides = {
+        check_output(args.out_bag, args.overwrite)
+        scenario_file = args.scenario or config_file("scenario.yaml")
+        scenario = load_scenario(scenario_file)
+        options = {"rate_hz": "--rate", "duration_s": "--duration", "noise_rad": "--noise", "jitter_s": "--jitter"}
+        given = {
             "rate_hz": args.rate,
             "duration_s": args.duration,
             "noise_rad": args.noise,
@@ -67,16 +108,54 @@ class SynthVerb(Verb):
             "jitter_s": args.jitter,
             "input_mode": args.input_mode,
         }
-        scenario = dataclasses.replace(scenario, **{k: v for k, v in overrides.items() if v is not None})
+        merged = {**dataclasses.asdict(scenario), **{k: v for k, v in given.items() if v is not None}}
+
+        units = {"rate_hz": "Hz", "duration_s": "s", "jitter_s": "s"}
+
+        def said(field: str) -> str:  # the value as the user gave it (option or scenario file), for errors
+            value = f"{merged[field]:g} {units[field]}"
+            if given[field] is not None:
+                return f"{options[field]} {value}"
+            return f"{value} ({field} of {Path(scenario_file).name})"
+
+        samples = round(merged["duration_s"] * merged["rate_hz"])
+        if samples < 1:
+            raise ValueError(
+                f"{said('duration_s')} at {said('rate_hz')} gives no sample: the duration must be at least "
+                f"one sample period, {1 / merged['rate_hz']:g} s"
+            )
+        if samples > MAX_SAMPLES:
+            raise ValueError(
+                f"{said('duration_s')} at {said('rate_hz')} is {samples:,} samples per sensor; "
+                f"at most {MAX_SAMPLES:,} fit in one run (split it, or lower the rate)"
+            )
+        if 2 * merged["jitter_s"] >= 1 / merged["rate_hz"]:
+            raise ValueError(
+                f"{said('jitter_s')} must be below half the sample period ({0.5 / merged['rate_hz']:g} s at "
+                f"{said('rate_hz')}), or the stamps could reorder"
+            )
+        scenario = dataclasses.replace(scenario, **{k: v for k, v in given.items() if v is not None})
         if args.moving_arms:
-            moving = ((SineTerm(0.05, 0.3),), (SineTerm(0.03, 0.2, 0.7),))
+            moving = tuple((SineTerm(*terms),) for terms in _MOVING_ARMS)
             scenario = dataclasses.replace(scenario, offset_accel_terms=moving)
-        count = write_bag(args.out_bag, scenario, _load_config(args.params), overwrite=args.overwrite)
+        config = _load_config(args)
+        with TerminalProgress(f"writing {args.out_bag}") as progress:
+            count = write_bag(args.out_bag, scenario, config, overwrite=args.overwrite, progress=progress)
         print(
             f"wrote {args.out_bag}: {count} samples per sensor at {scenario.rate_hz:g} Hz, "
             f"noise {scenario.noise_rad:g} rad"
         )
         return 0
+
+
+def _seed(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be a whole number >= 0, got {text!r}")
+    return value
 
 
 class EstimateVerb(Verb):
@@ -85,24 +164,41 @@ class EstimateVerb(Verb):
     help = "run the estimator on a bag, without DDS"
 
     def add_arguments(self, parser: argparse.ArgumentParser) -> None:
-        parser.add_argument("in_bag")
-        parser.add_argument("out_bag")
-        parser.add_argument("--params", help="estimator parameter file (default: config/estimator.yaml)")
+        parser.add_argument("in_bag", metavar="IN_BAG", help="the bag of tactile inputs (directory or .mcap)")
+        parser.add_argument(
+            "out_bag", metavar="OUT_BAG", help="the bag directory to write the outputs (and ground truth) to"
+        )
+        _add_parameter_options(parser, "the estimator")
+        parser.add_argument(
+            "-r",
+            "--remap",
+            metavar="NAME:=TOPIC",
+            type=remap,
+            action="append",
+            default=[],
+            help="read (or write) the node's topic NAME as the bag's TOPIC, as the node's --ros-args -r does, "
+            "e.g. -r tactile/right/contact_angle:=/right/contact_angle; also __ns:=/NS, __node:=NAME; repeatable",
+        )
         parser.add_argument(
             "--offline", action="store_true", help="non-causal RTS smoother instead of the online filter"
         )
-        parser.add_argument("--overwrite", action="store_true")
+        parser.add_argument("--overwrite", action="store_true", help="replace OUT_BAG if it is a bag (never IN_BAG)")
 
     def main(self, args: argparse.Namespace) -> int:
         from kinematic_estimator.offline.estimate import estimate_bag, terminal_progress
+        from kinematic_estimator.offline.topics import Remapping
 
+        check_not_an_input(args.out_bag, [args.in_bag])
+        check_output(args.out_bag, args.overwrite)
+        remapping = Remapping(args.remap)
         summary = estimate_bag(
             args.in_bag,
             args.out_bag,
-            _load_config(args.params),
+            _load_config(args, remapping),
             offline=args.offline,
             overwrite=args.overwrite,
             progress=terminal_progress,
+            remapping=remapping,
         )
         if sys.stderr.isatty():
             sys.stderr.write("\n")
@@ -122,8 +218,14 @@ class EvaluateVerb(Verb):
     help = "RMS and max error of the estimates against the ground truth in a bag"
 
     def add_arguments(self, parser: argparse.ArgumentParser) -> None:
-        parser.add_argument("bag")
-        parser.add_argument("--skip", type=float, default=0.0, help="ignore the first SKIP seconds (filter transient)")
+        parser.add_argument("bag", metavar="BAG", help="a bag of estimator outputs and ground truth")
+        parser.add_argument(
+            "--skip",
+            type=number(0.0),
+            default=0.0,
+            metavar="S",
+            help="do not score the first S seconds (filter transient)",
+        )
 
     def main(self, args: argparse.Namespace) -> int:
         from kinematic_estimator.offline.evaluate import evaluate_bag, format_table
@@ -138,13 +240,22 @@ class PlotVerb(Verb):
     help = "the paper's Fig. 4 from a bag of estimator outputs"
 
     def add_arguments(self, parser: argparse.ArgumentParser) -> None:
-        parser.add_argument("bag")
-        parser.add_argument("-o", "--output", required=True)
-        parser.add_argument("--kind", choices=("acceleration", "velocity", "position"), default="acceleration")
+        parser.add_argument("bag", metavar="BAG", help="a bag of estimator outputs (and ground truth, if any)")
+        parser.add_argument(
+            "-o", "--output", required=True, metavar="FIG", help="the image to write (.png, .pdf, .svg, ...)"
+        )
+        parser.add_argument(
+            "--kind",
+            choices=("acceleration", "velocity", "position"),
+            default="acceleration",
+            help="which derivative to draw",
+        )
+        parser.add_argument("--params", metavar="FILE", help="parameter file for the geometry (default: the package's)")
 
     def main(self, args: argparse.Namespace) -> int:
         from kinematic_estimator.offline.plot import plot_bag
 
-        plot_bag(args.bag, args.output, kind=args.kind)
+        check_not_an_input(args.output, [args.bag])
+        plot_bag(args.bag, args.output, kind=args.kind, params=args.params)
         print(f"wrote {args.output}")
         return 0
