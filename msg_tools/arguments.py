@@ -90,9 +90,11 @@ def check_output(path: str | os.PathLike[str], overwrite: bool) -> None:
 
 
 def _bag_root(path: Path) -> Path:
-    """The directory a bag argument stands for (its folder, for ``metadata.yaml``), or the file."""
+    """What a bag argument stands for: its directory (also for its ``metadata.yaml`` or one of
+    its ``.mcap`` files), or a bare ``.mcap`` file."""
     resolved = Path(os.path.realpath(path))
-    return resolved.parent if resolved.name == "metadata.yaml" else resolved
+    in_bag_directory = resolved.suffix == ".mcap" and (resolved.parent / "metadata.yaml").is_file()
+    return resolved.parent if resolved.name == "metadata.yaml" or in_bag_directory else resolved
 
 
 def check_not_an_input(output: str | os.PathLike[str], inputs: Iterable[str | os.PathLike[str]]) -> None:

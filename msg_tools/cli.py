@@ -37,7 +37,7 @@ from pathlib import Path
 from msg_tools.arguments import HelpFormatter, check_output, count, number
 from msg_tools.verb import KNOWN_ERRORS, VERB_GROUP, Verb
 
-__all__ = ["main", "verbs"]
+__all__ = ["build_parser", "main", "verbs"]
 
 
 class _Info(Verb):
@@ -214,7 +214,8 @@ def verbs() -> Iterator[tuple[str, Verb]]:
         yield entry.name, verb
 
 
-def _parser() -> argparse.ArgumentParser:
+def build_parser() -> argparse.ArgumentParser:
+    """The parser of the whole command: every subcommand, built-in and installed."""
     parser = argparse.ArgumentParser(prog="msg_tools", description="Bags, synthetic data and offline estimation.")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name, verb in verbs():
@@ -252,7 +253,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     A closed pipe (``msg_tools echo BAG | head``) ends it quietly with status 141, as SIGPIPE
     ends a C tool.
     """
-    args = _parser().parse_args(argv)
+    args = build_parser().parse_args(argv)
     func: Callable[[argparse.Namespace], int] = args.func
     with warnings.catch_warnings():
         warnings.showwarning = _show_warnings(args.command)

@@ -230,6 +230,10 @@ def parameter_overrides(
 
 
 def rcl_error_text(exc: Exception) -> str:
-    """An rcl error on one line, without the C source locations rcl appends (", at file.c:123")."""
+    """An rcl error on one line, without the C source locations rcl appends (", at file.c:123"),
+    with the layout of a parameter file when rcl found a value outside a node's section."""
     text = re.sub(r", at \S+:\d+", "", " ".join(str(exc).split()))
-    return text.removeprefix("Failed to parse ROS arguments: ")
+    text = text.removeprefix("Failed to parse ROS arguments: ")
+    if "before ros__parameters" in text:
+        text += " (a parameter file reads 'NODE_NAME: {ros__parameters: {NAME: VALUE, ...}}', one section per node)"
+    return text

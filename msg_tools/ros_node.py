@@ -210,6 +210,9 @@ def run_node(
             and the given status, e.g. ``{BagError: ("cannot replay: ", 1)}``.
     """
     argv = list(sys.argv if args is None else args)
+    if "-h" not in argv and "--help" not in argv and (missing := missing_file_error(parameter_files(argv))):
+        print(f"{name}: {refusal}{missing}", file=sys.stderr)
+        return 2
     epilog = "\n\n".join(text for text in (parameter_help(parameters) if parameters else "", epilog) if text)
     parser = argparse.ArgumentParser(
         prog=name,
@@ -219,9 +222,6 @@ def run_node(
     )
     try:
         parser.parse_args(rclpy.utilities.remove_ros_args(argv)[1:])  # --help; anything else is a usage error
-        if (missing := missing_file_error(parameter_files(argv))) is not None:
-            print(f"{name}: {refusal}{missing}", file=sys.stderr)
-            return 2
         rclpy.init(args=argv)
     except rclpy_implementation.RCLError as exc:  # e.g. a parameter file rcl's YAML parser refuses
         print(f"{name}: {refusal}{rcl_error_text(exc)}", file=sys.stderr)
