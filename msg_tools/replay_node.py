@@ -163,6 +163,10 @@ class ReplayNode(ParameterNode):
             start_ns = reader.info.start_ns + round(self._p["start_offset"] * 1e9)
             end_ns = start_ns + round(self._p["playback_duration"] * 1e9) if self._p["playback_duration"] else None
             self._check_window(reader, start_ns, end_ns)
+            count = sum(t.message_count for t in reader.info.topics if t.name in self._replay_publishers)
+            self.get_logger().info(
+                f"replaying {count} messages on {', '.join(sorted(self._replay_publishers))} at rate {self._p['rate']}"
+            )
             self._wait_for_subscribers(reader)
             self._sleep(self._p["delay"])
             try:
@@ -187,12 +191,15 @@ class ReplayNode(ParameterNode):
             )
 
     def _open_bag(self, topics: list[str] | None) -> BagReader:
-        """Open the bag; its warnings (metadata disagreements, rebuilt index) go to the log."""
+        """Open the bag; its warnings (metadata disagreements, rebuilt index, topics it lacks) go to
+        the log -- but not the missing topics when it has none of them: that refuses the replay."""
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always", BagWarning)
             reader = BagReader(self._p["bag"], topics=topics)
+        none_there = topics is not None and not any(t.name in topics for t in reader.info.topics)
         for warning in caught:
-            self.get_logger().warning(str(warning.message))
+            if not (none_there and "no such topics" in str(warning.message)):
+                self.get_logger().warning(str(warning.message))
         return reader
 
     def _create_publishers(self, reader: BagReader, topics: list[str] | None) -> None:
@@ -216,10 +223,6 @@ class ReplayNode(ParameterNode):
             raise ReplayParameterError(f"topics:={topics}: none of them is in {self._p['bag']} (its topics: {names})")
         if not self._replay_publishers:
             raise BagError(f"{self._p['bag']}: no topic of a known message type to replay")
-        count = sum(t.message_count for t in reader.info.topics if t.name in self._replay_publishers)
-        self.get_logger().info(
-            f"replaying {count} messages on {', '.join(sorted(self._replay_publishers))} at rate {self._p['rate']}"
-        )
 
     def _publisher(self, msg_class: type, topic: str, qos: QoSProfile) -> Publisher:
         """A publisher whose DDS-level matches are counted (for ``wait_for_subscribers``)."""

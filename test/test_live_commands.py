@@ -1,0 +1,150 @@
+"""The live commands in a user's hands (issue 13), as real processes on real DDS (loopback).
+
+``replay_node`` refusing what would replay nothing; ``msg_tools call`` resuming a paused replay
+(no ros2cli needed); ``msg_tools record`` of a topic that never appears; ``msg_tools echo`` of a
+live topic with ``--filter``; and ``estimator_node`` saying so when it runs without
+``use_sim_time`` on a bag's stamps, and taking an integer for a double at run time. Every wait is
+for an event (a DDS match, a message, a process's end), never a fixed time.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from cli_support import CLI, one_error_line, run, small_bag
+from diagnostic_msgs.msg import DiagnosticStatus
+from rcl_interfaces.msg import Parameter as ParameterMsg
+from rcl_interfaces.msg import ParameterType, ParameterValue
+from rcl_interfaces.srv import GetParameters, SetParameters
+from rclpy.qos import QoSProfile
+from sensor_msgs.msg import JointState
+from std_msgs.msg import String
+from test_reliability_support import ESTIMATOR, Estimator, synthetic
+
+from kinematic_estimator.interface import absolute
+from msg_tools.bag import bag_info
+from ros_harness import ROOT, Probe, node_env, start_node
+
+pytestmark = [pytest.mark.ros, pytest.mark.slow, pytest.mark.usefixtures("ros_context")]
+
+REPLAY = "msg_tools.replay_node"
+RIGHT = "/tactile/right/contact_angle"
+
+
+@pytest.fixture(scope="module")
+def bag(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return small_bag(tmp_path_factory.mktemp("input"))
+
+
+def test_replay_refuses_what_would_replay_nothing(bag: Path) -> None:
+    past = run("--ros-args", "-p", f"bag:={bag}", "-p", "start_offset:=20.0", module=REPLAY)
+    one_error_line(past, 2, "refusing to replay: start_offset:=20 is past the end of", "which lasts 0.490 s")
+    nothing = run("--ros-args", "-p", f"bag:={bag}", "-p", "topics:=[/nope]", module=REPLAY)
+    one_error_line(nothing, 2, "topics:=['/nope']: none of them is in", RIGHT)
+
+
+def test_call_resumes_a_paused_replay_without_ros2cli(probe: Probe, bag: Path, tmp_path: Path) -> None:
+    received = probe.subscribe(JointState, RIGHT, QoSProfile(depth=1000))
+    params = ["start_paused:=true", f"topics:=[{RIGHT}]", "wait_for_subscribers:=1", "wait_timeout:=120.0"]
+    args = ["--ros-args", "-p", f"bag:={bag}", *[a for p in params for a in ("-p", p)]]
+    with start_node(REPLAY, args, tmp_path / "replay.log") as replay:
+        bad = run("call", "/replay_node/resume", "{nope: 1}")
+        one_error_line(bad, 1, "request has no field 'nope' (its fields: none)")
+        assert probe.spin_until(lambda: replay.poll() is not None, 2.0) is False  # still paused
+        assert received == []
+        result = run("call", "/replay_node/resume")
+        assert (result.returncode, result.stderr) == (0, ""), result.stderr
+        assert result.stdout == "success: true\nmessage: resumed\n---\n"
+        assert probe.spin_until(lambda: len(received) == 50 and replay.poll() is not None, 60.0)
+    assert replay.returncode == 0, (tmp_path / "replay.log").read_text()
+    assert [m.header.stamp.nanosec for m in received][:2] == [0, 10_000_000]
+
+
+def test_call_of_a_service_that_is_not_there_fails_clearly() -> None:
+    started = time.monotonic()
+    result = run("call", "/nobody/home", "--timeout", "1")
+    one_error_line(result, 1, "service /nobody/home did not appear within 1 s", "ROS_DOMAIN_ID")
+    assert time.monotonic() - started < 30.0
+    one_error_line(run("call", "/x", "--type", "std_srvs/srv/Nope", "--timeout", "1"), 1, "no service type 'Nope'")
+
+
+def test_record_says_which_topic_never_appeared(tmp_path: Path) -> None:
+    result = run("record", tmp_path / "rec", "/never_published", "--duration", "1")
+    assert result.returncode == 1, result.stderr
+    assert "recorded 0 messages" in result.stdout and "/never_published 0 (never appeared)" in result.stdout
+    assert "msg_tools record: warning: /never_published: never appeared" in result.stderr
+    assert bag_info(tmp_path / "rec").message_count == 0  # the bag is still closed cleanly
+    for bad in ("nan", "inf", "-1"):
+        one_error_line(run("record", tmp_path / bad, "/x", "--duration", bad), 2, "argument --duration")
+        assert not (tmp_path / bad).exists()
+
+
+def test_echo_of_a_live_topic_with_a_filter(probe: Probe) -> None:
+    publisher = probe.publisher(String, "/chatter_filtered")
+    process = subprocess.Popen(
+        [sys.executable, "-m", CLI, "echo", "/chatter_filtered", "--once", "--filter", "m.data.endswith('7')"],
+        env=node_env(),
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        probe.wait_matched([publisher], 60.0)
+        i = 0
+        while process.poll() is None and i < 2000:
+            publisher.publish(String(data=f"hello {i}"))
+            probe.spin_for(0.02)
+            i += 1
+        out, err = process.communicate(timeout=30)
+    finally:
+        if process.poll() is None:
+            process.kill()
+            process.wait()
+    assert (process.returncode, err) == (0, ""), err
+    assert out == "data: hello 7\n---\n"  # the first that matches (--once), not the first received
+
+
+def _set(probe: Probe, name: str, value: ParameterValue) -> bool:
+    request = SetParameters.Request(parameters=[ParameterMsg(name=name, value=value)])
+    return probe.call(SetParameters, absolute("~/set_parameters"), request).results[0].successful
+
+
+def test_node_without_use_sim_time_says_the_stamps_are_from_another_clock(probe: Probe, tmp_path: Path) -> None:
+    log = tmp_path / "estimator.log"
+    with start_node(ESTIMATOR, ["--ros-args", "-p", "diagnostics_period_s:=0.2"], log):
+        est = Estimator(probe)
+        traj = synthetic(0.3)  # stamps from 1 s on: a bag's clock, while the node runs on the wall clock
+        start = time.monotonic()
+        for i, stamp in enumerate(traj.stamps_ns.tolist()):
+            for side in (0, 1):
+                est.send(side, est.message(stamp, float(traj.measured[i, side])))
+            est.pace(start, i, 100.0)
+        assert est.wait_outputs(len(traj.stamps_ns) - 1, 30.0)
+        values = est.settle(0.2)["tactile inputs"]
+        level, message = est.latest_level("tactile inputs") or (None, "")
+        assert level == DiagnosticStatus.WARN and "stamps from another clock (use_sim_time?)" in message
+        assert values["clock mismatch"].startswith("stamps 1.8e+09 s behind the node's clock")
+        assert values["clock mismatch"].endswith(
+            "run this node with -p use_sim_time:=true and replay_node with -p publish_clock:=true"
+        )
+        # the stamps on the node's clock again: the warning goes
+        now, start = probe.node.get_clock().now().nanoseconds, time.monotonic()
+        for i in range(30):
+            for side in (0, 1):
+                est.send(side, est.message(now + i * 10_000_000, float(traj.measured[i, side])))
+            est.pace(start, i, 100.0)
+        assert est.wait_outputs(len(traj.stamps_ns) + 28, 30.0)
+        assert "clock mismatch" not in est.settle(0.2)["tactile inputs"]
+        # an integer where a double is meant, at run time (ros2 param set ... filter.bandwidth_hz 5)
+        assert _set(probe, "filter.bandwidth_hz", ParameterValue(type=ParameterType.PARAMETER_INTEGER, integer_value=5))
+        request = GetParameters.Request(names=["filter.bandwidth_hz"])
+        got = probe.call(GetParameters, absolute("~/get_parameters"), request).values[0]
+        assert (got.type, got.double_value) == (ParameterType.PARAMETER_DOUBLE, 5.0)
+        text = ParameterValue(type=ParameterType.PARAMETER_STRING, string_value="5")
+        assert not _set(probe, "filter.bandwidth_hz", text)
+    assert log.read_text().count("behind the node's clock") == 1  # one log line, when it began
