@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import textwrap
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any, NamedTuple
 
@@ -172,7 +173,8 @@ def parameter_help(parameters: Sequence[ParameterHelp]) -> str:
             facts.append(f"{p.low:g} .. {p.high:g}")
         if p.choices:
             facts.append("one of " + ", ".join(p.choices))
-        lines += [f"  {p.name} ({'; '.join(facts)})", f"      {p.description}"]
+        lines.append(f"  {p.name} ({'; '.join(facts)})")
+        lines += textwrap.wrap(p.description, width=100, initial_indent=" " * 6, subsequent_indent=" " * 6)
     return "\n".join(lines)
 
 

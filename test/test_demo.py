@@ -120,3 +120,46 @@ def test_demo_never_replaces_a_folder_it_did_not_write(tmp_path: Path, capsys: p
     assert main(["--out", str(mine)]) == 2
     assert (mine / "thesis.tex").read_text() == "months of work"
     assert "not replacing it" in capsys.readouterr().err
+
+
+def test_demo_out_is_relative_to_where_it_is_started(tmp_path: Path) -> None:
+    """``cd ~/work && scripts/demo --out results`` writes ~/work/results, never <clone>/results;
+    ``--out .`` in a folder of the user's is refused, not deleted."""
+    from ros_harness import node_env
+
+    (tmp_path / "results").mkdir()
+    (tmp_path / "results" / "notes.txt").write_text("mine")
+    for out, named in (("results", tmp_path / "results"), (".", tmp_path)):
+        result = subprocess.run(
+            [sys.executable, "-m", "kinematic_estimator.offline.demo", "--out", out],
+            cwd=tmp_path,
+            env=node_env(),
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+        assert result.returncode == 2, result.stdout + result.stderr
+        assert f"[demo] {named} exists and is not a demo's output folder: not replacing it" in result.stderr
+    assert (tmp_path / "results" / "notes.txt").read_text() == "mine"
+    assert not (ROOT / "results").exists()
+    script = (ROOT / "scripts" / "demo").read_text()
+    assert script.index('caller="$PWD"') < script.index("_venv.sh") < script.index('cd "$caller"')
+
+
+def test_a_previous_demo_output_is_emptied_never_deleted(tmp_path: Path) -> None:
+    from kinematic_estimator.offline.demo import clear_demo_output, default_out_dir, is_demo_output
+
+    assert default_out_dir() == ROOT / "out" / "demo"
+    previous = tmp_path / "previous"
+    for bag in ("input", "recorded"):
+        (previous / bag).mkdir(parents=True)
+        (previous / bag / "metadata.yaml").write_text("x")
+        (previous / bag / f"{bag}_0.mcap").write_text("x")
+    (previous / "record.log").write_text("x")
+    (previous / "fig4.png").write_text("x")
+    assert is_demo_output(previous) and is_demo_output(tmp_path / "previous" / "input") is False
+    clear_demo_output(previous)
+    assert previous.is_dir() and list(previous.iterdir()) == []
+    (previous / "recorded").mkdir()
+    (previous / "recorded" / "mine.txt").write_text("x")
+    assert not is_demo_output(previous)

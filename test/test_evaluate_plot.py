@@ -9,6 +9,8 @@ from __future__ import annotations
 import json
 import math
 import struct
+import subprocess
+import sys
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -331,3 +333,49 @@ def test_plot_without_estimator_topics_is_a_clear_error(synth_bag: Path, params_
     assert isinstance(error.value, ValueError) and not (tmp_path / "x.png").exists()
     with pytest.raises(ValueError, match="kind must be one of"):
         build_figure(synth_bag, kind="jerk", params=params_file)
+
+
+@pytest.mark.parametrize(("kind", "plural"), [("acceleration", "accelerations"), ("velocity", "velocities")])
+def test_titles_say_the_plural_and_legends_stay_off_the_data(
+    estimated_bag: Path, params_file: Path, kind: str, plural: str
+) -> None:
+    from kinematic_estimator.offline.plot import build_figure
+
+    fig = build_figure(estimated_bag, kind=kind, params=params_file)
+    assert fig.get_suptitle() == f"bag: {plural}, estimate (solid) vs ground truth (dashed)"
+    fig.canvas.draw()
+    panels = fig.axes[:4]
+    whole = fig.bbox
+    for ax in panels:
+        legend = ax.get_legend()
+        box = legend.get_window_extent()
+        assert not any(other.bbox.overlaps(box) for other in panels), ax.get_title()  # over no panel's data
+        assert whole.x0 <= box.x0 and box.x1 <= whole.x1 and whole.y0 <= box.y0 and box.y1 <= whole.y1
+
+
+def test_a_panel_without_its_topic_says_which_topic_is_missing(estimated_bag: Path, tmp_path: Path) -> None:
+    from kinematic_estimator.offline.plot import build_figure
+    from ros_harness import ROOT, node_env
+
+    without = tmp_path / "without_joint"
+    with BagReader(estimated_bag) as reader, BagWriter(without) as writer:
+        kept = [t for t in reader.info.topics if t.name != absolute(PASSIVE_JOINT_TOPIC)]
+        for topic in kept:
+            writer.add_topic(topic.name, topic.type)
+        for raw in reader.messages():
+            if raw.topic != absolute(PASSIVE_JOINT_TOPIC):
+                writer.write_raw(raw.topic, raw.data, raw.log_time_ns, raw.publish_time_ns)
+    fig = build_figure(without)
+    notes = [t.get_text() for t in fig.axes[2].texts]
+    assert notes == ["no /object/passive_joint in the bag"]
+    assert [t.get_text() for t in fig.axes[0].texts] == []  # the configuration is there
+    result = subprocess.run(
+        [sys.executable, "-m", "msg_tools.cli", "plot", str(without), "-o", str(tmp_path / "f.png")],
+        env=node_env(),
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert (result.returncode, result.stderr) == (0, ""), result.stderr
+    assert png_size(tmp_path / "f.png") == (1440, 1080)

@@ -357,3 +357,25 @@ def test_info_lists_services_as_ros2_bag_info_does() -> None:
     assert "Messages:          2\n" in result.stdout and "Service:           2\n" in result.stdout
     service = "Service information: Service: /test_service1 | Type: test_msgs/srv/BasicTypes | Event Count: 4"
     assert service in result.stdout
+
+
+def test_the_nodes_help_lists_every_parameter_with_type_default_and_range() -> None:
+    from kinematic_estimator.core.config import PARAMETERS
+    from msg_tools.replay_node import PARAMETERS as REPLAY_PARAMETERS
+
+    estimator = run("--help", module="kinematic_estimator.estimator_node")
+    assert estimator.returncode == 0 and estimator.stderr == "", estimator.stderr
+    for line in (
+        "  arm_radius (double; default 0.06; 0.0001 .. 10)",
+        "  left_arm_offset (double array; default [-0.6, 0.0]; -100 .. 100)",
+        "  sync.queue_size (integer; default 20; 1 .. 10000)",
+        "  filter.model (string; default 'constant_jerk'; one of constant_acceleration, constant_jerk)",
+        "  publish_markers (bool; default true)",
+    ):
+        assert line + "\n" in estimator.stdout, line
+    assert all(f"  {spec.name} (" in estimator.stdout for spec in PARAMETERS)
+    replay = run("--help", module="msg_tools.replay_node")
+    assert replay.returncode == 0
+    assert "  clock_rate_hz (double; default 100.0; 0.1 .. 10000)\n" in replay.stdout
+    assert "  qos_reliability (string; default 'reliable'; one of reliable, best_effort)\n" in replay.stdout
+    assert all(f"  {name} (" in replay.stdout for name in REPLAY_PARAMETERS)
