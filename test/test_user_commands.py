@@ -157,12 +157,14 @@ def test_a_bad_scenario_file_is_one_line(tmp_path: Path) -> None:
         "typo.yaml": "scenario:\n  rate_hz: 100\n  durration_s: 2\n",
         "terms.yaml": "scenario:\n  theta_accel_terms: [[1, 2]]\n",
         "bad.yaml": "scenario: [unclosed\n",
+        "params.yaml": (ROOT / "config" / "estimator.yaml").read_text(),  # the other config file
     }
     expected = {
         "list.yaml": "expected a mapping",
         "typo.yaml": "unknown scenario keys: durration_s",
         "terms.yaml": "theta_accel_terms must be two entries",
         "bad.yaml": "is not valid YAML",
+        "params.yaml": "has no 'scenario:' section (its keys: estimator_node)",
     }
     for name, text in cases.items():
         (tmp_path / name).write_text(text)

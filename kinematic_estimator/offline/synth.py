@@ -314,6 +314,11 @@ def load_scenario(path: str | Path) -> Scenario:
         raise ValueError(f"cannot read scenario file {path}: {exc.strerror}") from None
     except yaml.YAMLError as exc:
         raise ValueError(f"scenario file {path} is not valid YAML: {yaml_error_text(exc)}") from None
+    if isinstance(document, Mapping) and document and "scenario" not in document:
+        raise ValueError(
+            f"scenario file {path} has no 'scenario:' section (its keys: {', '.join(map(str, document))}); "
+            "is it a scenario file?"
+        )
     section = document.get("scenario", {}) if isinstance(document, Mapping) else None
     if not isinstance(section, Mapping):
         raise ValueError(f"scenario file {path}: expected a mapping 'scenario: {{rate_hz: ..., ...}}'")
