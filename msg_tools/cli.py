@@ -73,6 +73,10 @@ def _is_live_topic(target: str) -> bool:
     return not Path("/" + target.split("/")[1]).exists()
 
 
+def _timeout_option(parser: argparse.ArgumentParser, text: str) -> None:
+    parser.add_argument("--timeout", type=number(0.0, above=True), default=10.0, metavar="S", help=text)
+
+
 class _Echo(Verb):
     help = "print messages as YAML (like ros2 topic echo), from a bag or a live topic"
 
@@ -106,13 +110,7 @@ class _Echo(Verb):
         parser.add_argument("--no-arr", action="store_true", help="print arrays' type and length, not their items")
         parser.add_argument("--no-str", action="store_true", help="print the length of strings, not their text")
         parser.add_argument("--flow-style", action="store_true", help="print collections in YAML flow style")
-        parser.add_argument(
-            "--timeout",
-            type=number(0.0, above=True),
-            default=10.0,
-            metavar="S",
-            help="live only: wait this long for the topic",
-        )
+        _timeout_option(parser, "live only: wait this long for the topic")
 
     def main(self, args: argparse.Namespace) -> int:
         from msg_tools.message_filter import MessageFilter
@@ -177,13 +175,7 @@ class _Call(Verb):
             help='the request\'s fields as YAML, e.g. "{data: true}" (default: all fields at their defaults)',
         )
         parser.add_argument("--type", metavar="TYPE", help="the service type (default: from the ROS graph)")
-        parser.add_argument(
-            "--timeout",
-            type=number(0.0, above=True),
-            default=10.0,
-            metavar="S",
-            help="wait this long for the service and its answer",
-        )
+        _timeout_option(parser, "wait this long for the service and its answer")
 
     def main(self, args: argparse.Namespace) -> int:
         from msg_tools.service_call import call_service

@@ -9,13 +9,11 @@ for an event (a DDS match, a message, a process's end), never a fixed time.
 
 from __future__ import annotations
 
-import subprocess
-import sys
 import time
 from pathlib import Path
 
 import pytest
-from cli_support import CLI, one_error_line, run, small_bag
+from cli_support import one_error_line, run, small_bag
 from diagnostic_msgs.msg import DiagnosticStatus
 from rcl_interfaces.msg import Parameter as ParameterMsg
 from rcl_interfaces.msg import ParameterType, ParameterValue
@@ -23,11 +21,12 @@ from rcl_interfaces.srv import GetParameters, SetParameters
 from rclpy.qos import QoSProfile
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
+from test_live_tools import MatchedPublisher, echo_live
 from test_reliability_support import ESTIMATOR, Estimator, synthetic
 
 from kinematic_estimator.interface import absolute
 from msg_tools.bag import bag_info
-from ros_harness import ROOT, Probe, node_env, start_node
+from ros_harness import Probe, start_node
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow, pytest.mark.usefixtures("ros_context")]
 
@@ -84,29 +83,10 @@ def test_record_says_which_topic_never_appeared(tmp_path: Path) -> None:
 
 
 def test_echo_of_a_live_topic_with_a_filter(probe: Probe) -> None:
-    publisher = probe.publisher(String, "/chatter_filtered")
-    process = subprocess.Popen(
-        [sys.executable, "-m", CLI, "echo", "/chatter_filtered", "--once", "--filter", "m.data.endswith('7')"],
-        env=node_env(),
-        cwd=ROOT,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
-    try:
-        probe.wait_matched([publisher], 60.0)
-        i = 0
-        while process.poll() is None and i < 2000:
-            publisher.publish(String(data=f"hello {i}"))
-            probe.spin_for(0.02)
-            i += 1
-        out, err = process.communicate(timeout=30)
-    finally:
-        if process.poll() is None:
-            process.kill()
-            process.wait()
-    assert (process.returncode, err) == (0, ""), err
-    assert out == "data: hello 7\n---\n"  # the first that matches (--once), not the first received
+    publisher = MatchedPublisher(probe, String, "/chatter_filtered")
+    result = echo_live(probe, publisher, "hello", "--filter", "m.data.endswith('7')")
+    assert (result.returncode, result.stderr) == (0, ""), result.stderr
+    assert result.stdout == "data: hello 7\n---\n"  # the first that matches (--once), not the first received
 
 
 def _set(probe: Probe, name: str, value: ParameterValue) -> bool:
