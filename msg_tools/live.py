@@ -39,6 +39,7 @@ import yaml
 
 from msg_tools.bag import BagWriter
 from msg_tools.errors import UnknownMessageTypeError
+from msg_tools.executor import DrainingExecutor
 from msg_tools.message_filter import MessageFilter
 from msg_tools.transport import SequenceGaps
 from msg_tools.typesupport import get_message_class, message_definition, normalize_type_name
@@ -88,14 +89,13 @@ def stop_on_signals() -> Iterator[threading.Event]:
 def private_node(name: str) -> Iterator[tuple[Any, Any]]:
     """(node, executor) in a private rclpy context, torn down at the end of the block."""
     import rclpy
-    from rclpy.executors import SingleThreadedExecutor
 
     context = rclpy.Context()
     rclpy.init(args=[], context=context)
     node = executor = None
     try:
         node = rclpy.create_node(name, context=context, start_parameter_services=False)
-        executor = SingleThreadedExecutor(context=context)
+        executor = DrainingExecutor(context=context)  # every queued message per wake: keeps up at kHz
         executor.add_node(node)
         yield node, executor
     finally:
@@ -328,6 +328,8 @@ def record(
         recorder.poll_graph()
         node.create_timer(GRAPH_POLL_S, recorder.poll_graph)
         _spin_while(executor, lambda: not stop.is_set() and not recorder.done and node.context.ok(), deadline)
+        if node.context.ok():
+            executor.spin_once(timeout_sec=0)  # what had reached us when told to stop goes in the bag too
     print(recorder.summary(Path(out_bag)), flush=True)
     for text in recorder.missing():
         print(f"msg_tools record: warning: {text}", file=sys.stderr, flush=True)

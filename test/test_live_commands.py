@@ -26,7 +26,7 @@ from test_reliability_support import ESTIMATOR, Estimator, synthetic
 
 from kinematic_estimator.interface import absolute
 from msg_tools.bag import bag_info
-from ros_harness import Probe, start_node
+from ros_harness import Probe, reliable_inputs, ros_args, start_node
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow, pytest.mark.usefixtures("ros_context")]
 
@@ -96,7 +96,7 @@ def _set(probe: Probe, name: str, value: ParameterValue) -> bool:
 
 def test_node_without_use_sim_time_says_the_stamps_are_from_another_clock(probe: Probe, tmp_path: Path) -> None:
     log = tmp_path / "estimator.log"
-    with start_node(ESTIMATOR, ["--ros-args", "-p", "diagnostics_period_s:=0.2"], log):
+    with start_node(ESTIMATOR, ros_args({"diagnostics_period_s": 0.2, **reliable_inputs()}), log):
         est = Estimator(probe)
         traj = synthetic(0.3)  # stamps from 1 s on: a bag's clock, while the node runs on the wall clock
         start = time.monotonic()
@@ -106,8 +106,7 @@ def test_node_without_use_sim_time_says_the_stamps_are_from_another_clock(probe:
             est.pace(start, i, 100.0)
         assert est.wait_outputs(len(traj.stamps_ns) - 1, 30.0)
         values = est.settle(0.2)["tactile inputs"]
-        level, message = est.latest_level("tactile inputs") or (None, "")
-        assert level == DiagnosticStatus.WARN and "stamps from another clock (use_sim_time?)" in message
+        assert est.latest_level("tactile inputs") == (DiagnosticStatus.WARN, "stamps from another clock (use_sim_time?)")
         assert values["clock mismatch"].startswith("stamps 1.8e+09 s behind the node's clock")
         assert values["clock mismatch"].endswith(
             "run this node with -p use_sim_time:=true and replay_node with -p publish_clock:=true"
