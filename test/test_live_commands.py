@@ -106,7 +106,8 @@ def test_node_without_use_sim_time_says_the_stamps_are_from_another_clock(probe:
             est.pace(start, i, 100.0)
         assert est.wait_outputs(len(traj.stamps_ns) - 1, 30.0)
         values = est.settle(0.2)["tactile inputs"]
-        assert est.latest_level("tactile inputs") == (DiagnosticStatus.WARN, "stamps from another clock (use_sim_time?)")
+        warning = (DiagnosticStatus.WARN, "stamps from another clock (use_sim_time?)")
+        assert est.latest_level("tactile inputs") == warning
         assert values["clock mismatch"].startswith("stamps 1.8e+09 s behind the node's clock")
         assert values["clock mismatch"].endswith(
             "run this node with -p use_sim_time:=true and replay_node with -p publish_clock:=true"
