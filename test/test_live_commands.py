@@ -54,7 +54,7 @@ def test_call_resumes_a_paused_replay_without_ros2cli(probe: Probe, bag: Path, t
         bad = run("call", "/replay_node/resume", "{nope: 1}")
         one_error_line(bad, 1, "request has no field 'nope' (its fields: none)")
         assert probe.spin_until(lambda: replay.poll() is not None, 2.0) is False  # still paused
-        assert received == []
+        assert len(received) == 0
         result = run("call", "/replay_node/resume")
         assert (result.returncode, result.stderr) == (0, ""), result.stderr
         assert result.stdout == "success: true\nmessage: resumed\n---\n"
