@@ -12,12 +12,13 @@ import hashlib
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 from kinematic_estimator.core.config import default_values, estimator_config
 from kinematic_estimator.offline.synth import Scenario, write_bag
 from ros_harness import ROOT, node_env
 
-__all__ = ["CLI", "CONFIG", "digest", "one_error_line", "renamed", "run", "small_bag"]
+__all__ = ["CLI", "CONFIG", "digest", "one_error_line", "renamed", "run", "run_here", "small_bag"]
 
 CLI = "msg_tools.cli"
 CONFIG = estimator_config(default_values())
@@ -39,6 +40,19 @@ def run(
         text=True,
         timeout=timeout_s,
     )
+
+
+def run_here(capsys: Any, *args: str | Path) -> subprocess.CompletedProcess:
+    """``msg_tools ARGS`` in this process (:func:`msg_tools.cli.main`; capsys captures its output):
+    for the many variants of a case whose real command :func:`run` already covers."""
+    from msg_tools.cli import main
+
+    try:
+        status = main([str(a) for a in args])
+    except SystemExit as exc:  # argparse's usage errors
+        status = int(exc.code or 0)
+    captured = capsys.readouterr()
+    return subprocess.CompletedProcess(list(args), status, captured.out, captured.err)
 
 
 def one_error_line(result: subprocess.CompletedProcess, status: int, *expected: str, prefix: str = "") -> str:

@@ -16,7 +16,7 @@ import time
 from pathlib import Path
 
 import pytest
-from cli_support import digest, one_error_line, renamed, run, small_bag
+from cli_support import digest, one_error_line, renamed, run, run_here, small_bag
 from std_msgs.msg import String
 
 from kinematic_estimator.interface import CONFIGURATION_TOPIC, GROUND_TRUTH_TOPICS, absolute
@@ -37,11 +37,17 @@ def bag(tmp_path_factory: pytest.TempPathFactory) -> Path:
 # --------------------------------------------------------------------------------------------
 
 
+REAL = {("{bag}", "{bag}"), ("{bag}/metadata.yaml", "{bag}/sub")}  # as the real command; the rest in-process
+
+
 @pytest.mark.parametrize("output", ["{bag}", "{bag}/sub", "{bag}/..", "{bag}/bag_0.mcap"])
 @pytest.mark.parametrize("given", ["{bag}", "{bag}/metadata.yaml", "{bag}/bag_0.mcap"])
-def test_estimate_never_writes_over_its_input(bag: Path, tmp_path: Path, output: str, given: str) -> None:
+def test_estimate_never_writes_over_its_input(
+    bag: Path, capsys: pytest.CaptureFixture[str], output: str, given: str
+) -> None:
     before = digest(bag.parent)
-    result = run("estimate", given.format(bag=bag), output.format(bag=bag), "--overwrite")
+    args = ("estimate", given.format(bag=bag), output.format(bag=bag), "--overwrite")
+    result = run(*args) if (given, output) in REAL else run_here(capsys, *args)
     one_error_line(result, 1, "would overwrite the input", prefix="msg_tools estimate: error: ")
     assert digest(bag.parent) == before  # the tactile data is all still there, byte for byte
 
@@ -124,27 +130,30 @@ def test_inputs_of_the_other_mode_say_which_input_mode(tmp_path: Path) -> None:
 # synth: values named by their option, never a traceback
 # --------------------------------------------------------------------------------------------
 
-SYNTH_REFUSALS = [
-    (["--duration", "inf"], 2, "argument --duration: must be a finite number > 0, got 'inf'"),
-    (["--duration", "nan"], 2, "argument --duration: must be a finite number > 0, got 'nan'"),
-    (["--duration", "0"], 2, "argument --duration: must be a finite number > 0"),
-    (["--duration", "0.001"], 1, "--duration 0.001 s at 100 Hz (rate_hz of scenario.yaml) gives no sample"),
-    (["--rate", "0.5", "--duration", "1"], 1, "--duration 1 s at --rate 0.5 Hz gives no sample"),
-    (["--rate", "1e9"], 2, "argument --rate: must be a finite number > 0 and <= 100000, got '1e9'"),
-    (["--rate", "1e5", "--duration", "1000"], 1, f"100,000,000 samples per sensor; at most {MAX_SAMPLES:,}"),
-    (["--jitter", "0.01"], 1, "--jitter 0.01 s must be below half the sample period (0.005 s"),
-    (["--noise", "-1"], 2, "argument --noise: must be a finite number >= 0"),
-    (["--seed", "-3"], 2, "argument --seed: must be a whole number >= 0"),
-    (["--input-mode", "spline"], 2, "argument --input-mode: invalid choice"),
+SYNTH_REFUSALS = [  # (options, exit status, the message, as the real command or in-process)
+    (["--duration", "inf"], 2, "argument --duration: must be a finite number > 0, got 'inf'", True),
+    (["--duration", "nan"], 2, "argument --duration: must be a finite number > 0, got 'nan'", False),
+    (["--duration", "0"], 2, "argument --duration: must be a finite number > 0", False),
+    (["--duration", "0.001"], 1, "--duration 0.001 s at 100 Hz (rate_hz of scenario.yaml) gives no sample", True),
+    (["--rate", "0.5", "--duration", "1"], 1, "--duration 1 s at --rate 0.5 Hz gives no sample", True),
+    (["--rate", "1e9"], 2, "argument --rate: must be a finite number > 0 and <= 100000, got '1e9'", True),
+    (["--rate", "1e5", "--duration", "1000"], 1, f"100,000,000 samples per sensor; at most {MAX_SAMPLES:,}", False),
+    (["--jitter", "0.01"], 1, "--jitter 0.01 s must be below half the sample period (0.005 s", True),
+    (["--noise", "-1"], 2, "argument --noise: must be a finite number >= 0", False),
+    (["--seed", "-3"], 2, "argument --seed: must be a whole number >= 0", False),
+    (["--input-mode", "spline"], 2, "argument --input-mode: invalid choice", False),
 ]
 
 
-@pytest.mark.parametrize(("options", "status", "text"), SYNTH_REFUSALS, ids=[" ".join(o) for o, *_ in SYNTH_REFUSALS])
+@pytest.mark.parametrize(
+    ("options", "status", "text", "real"), SYNTH_REFUSALS, ids=[" ".join(o[0]) for o in SYNTH_REFUSALS]
+)
 def test_synth_refuses_bad_values_in_the_words_of_its_options(
-    tmp_path: Path, options: list[str], status: int, text: str
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], options: list[str], status: int, text: str, real: bool
 ) -> None:
     started = time.monotonic()
-    result = run("synth", tmp_path / "out", *options)
+    args = ("synth", tmp_path / "out", *options)
+    result = run(*args) if real else run_here(capsys, *args)
     assert time.monotonic() - started < 30.0  # refused at once, not after computing 1e10 samples
     assert result.returncode == status and "Traceback" not in result.stderr, result.stderr
     assert text in result.stderr.splitlines()[-1], result.stderr
