@@ -10,7 +10,6 @@ intact before a cut follows from the chunks wholly before it.
 
 from __future__ import annotations
 
-import os
 import shutil
 import struct
 import subprocess
@@ -138,19 +137,30 @@ def test_zip_bomb_is_damage_read_in_bounded_memory(tmp_path: Path) -> None:
     got, error = read_all(bomb)
     assert time.monotonic() - started < 2.0
     assert got == [] and isinstance(error, BagCorruptError) and "more than the" in str(error)
-    process = subprocess.Popen(
-        [sys.executable, "-m", "msg_tools.cli", "echo", str(bomb)],
+    result = subprocess.run(
+        [sys.executable, "-c", _PEAK_RSS, sys.executable, "-m", "msg_tools.cli", "echo", str(bomb)],
         env=node_env(),
         cwd=ROOT,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
+        capture_output=True,
         text=True,
+        timeout=120,
     )
-    _pid, status, usage = os.wait4(process.pid, 0)
-    stderr = process.stderr.read()
-    assert os.waitstatus_to_exitcode(status) == 1
-    assert usage.ru_maxrss < 300 * 1024, f"peak RSS {usage.ru_maxrss} KiB"  # 600 MB if inflated whole
-    assert_one_error_line(stderr, "echo", "bomb.mcap")
+    status, peak_kib = map(int, result.stdout.split())
+    assert status == 1
+    assert peak_kib < 300 * 1024, f"peak RSS {peak_kib} KiB"  # 600 MB if inflated whole
+    assert_one_error_line(result.stderr, "echo", "bomb.mcap")
+
+
+#: Runs a command and prints its exit status and peak RSS (KiB). A child's ru_maxrss starts at its
+#: parent's when it is forked (Linux carries the high-water mark through fork and exec), so measured
+#: from the test process it would be the test process's own, which grows with the suite; from this
+#: small launcher it is the command's.
+_PEAK_RSS = (
+    "import os, subprocess, sys\n"
+    "child = subprocess.Popen(sys.argv[1:], stdout=subprocess.DEVNULL)\n"
+    "_pid, status, usage = os.wait4(child.pid, 0)\n"
+    "print(os.waitstatus_to_exitcode(status), usage.ru_maxrss)\n"
+)
 
 
 # --------------------------------------------------------------------------------------------
