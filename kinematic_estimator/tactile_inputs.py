@@ -22,7 +22,7 @@ are those of :func:`~kinematic_estimator.conversions.angle_sample` /
 from __future__ import annotations
 
 import heapq
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -42,6 +42,7 @@ __all__ = ["STREAM_NAMES", "InputStage", "Stream", "future_text"]
 #: Stream index -> name, as the diagnostics and log lines say it: right, left (the tactile sides), offset.
 STREAM_NAMES = (*SIDES, LEFT_OFFSET_TOPIC)
 _OFFSET = 2
+_SIDE_OF = (Side.RIGHT, Side.LEFT)
 #: One message read: (stamp ns, stream index, value, value, DDS reception time ns or 0).
 _Item = tuple[int, int, float | None, float | None, int]
 
@@ -101,7 +102,16 @@ class InputStage:
     # -- taking ----------------------------------------------------------------------------
     def drain(self) -> None:
         """Take every queued message of every input and use them, in the order they arrived."""
-        batches = [self._take(index) for index in range(3)]
+        self._use_batches([self._take(index) for index in range(3)])
+
+    def use_raw(self, messages: Sequence[Sequence[tuple[bytes, dict[str, Any]]]]) -> None:
+        """Use raw messages (CDR bytes, message info) as if :meth:`drain` had taken them: one
+        sequence per input (right, left, arm offset), each in its arrival order."""
+        self._use_batches(
+            [[i for i in (self._read(k, *m) for m in batch) if i is not None] for k, batch in enumerate(messages)]
+        )
+
+    def _use_batches(self, batches: list[list[_Item]]) -> None:
         nonempty = [b for b in batches if b]
         if not nonempty:
             return
@@ -168,7 +178,7 @@ class InputStage:
             self._reject("future_stamp", f"{name} input rejected: {future_text(stamp_ns, now_ns)}")
             return []
         self.streams[index].last_delay_s = (now_ns - stamp_ns) * 1e-9
-        event, samples = self._pipeline.add_angle(Side(index), stamp_ns, angle, rate)
+        event, samples = self._pipeline.add_angle(_SIDE_OF[index], stamp_ns, angle, rate)
         if event is InputEvent.TIME_JUMP:
             self._warn(f"time jumped backwards to {stamp_ns * 1e-9:.3f} s on the {name} input: filters reset", False)
         elif event is not InputEvent.QUEUED:
@@ -197,8 +207,10 @@ class InputStage:
         clock reads 0 (before the first /clock message) and nothing has been accepted yet.
         """
         last = self._last_accepted_ns.get(kind)
-        references = [t for t in (now_ns if now_ns > 0 else None, last) if t is not None]
-        if references and stamp_ns - max(references) > self._pipeline.config.time_jump_threshold_ns:
+        reference = now_ns if now_ns > 0 else last
+        if last is not None and last > reference:  # type: ignore[operator]
+            reference = last
+        if reference is not None and stamp_ns - reference > self._pipeline.config.time_jump_threshold_ns:
             return False
         self._last_accepted_ns[kind] = stamp_ns
         return True

@@ -26,7 +26,6 @@ from __future__ import annotations
 import contextlib
 import functools
 import math
-import signal
 import sys
 import threading
 import time
@@ -41,11 +40,12 @@ from msg_tools.bag import BagWriter
 from msg_tools.errors import UnknownMessageTypeError
 from msg_tools.executor import DrainingExecutor
 from msg_tools.message_filter import MessageFilter
+from msg_tools.ros_node import stop_on_signals
 from msg_tools.transport import SequenceGaps
 from msg_tools.typesupport import get_message_class, message_definition, normalize_type_name
 from msg_tools.yaml_echo import DEFAULT_STYLE, EchoStyle, format_message, get_field
 
-__all__ = ["absolute_topic", "echo_topic", "format_offered_qos", "private_node", "record", "stop_on_signals"]
+__all__ = ["absolute_topic", "echo_topic", "format_offered_qos", "private_node", "record"]
 
 RECORD_NODE_NAME = "msg_tools_record"
 ECHO_NODE_NAME = "msg_tools_echo"
@@ -66,23 +66,6 @@ def absolute_topic(name: str) -> str:
 # --------------------------------------------------------------------------------------------
 # Shared: a private rclpy context, signal handling
 # --------------------------------------------------------------------------------------------
-
-
-@contextlib.contextmanager
-def stop_on_signals() -> Iterator[threading.Event]:
-    """An event set by SIGINT/SIGTERM for the duration of the block (handlers restored after)."""
-    stop = threading.Event()
-    if threading.current_thread() is not threading.main_thread():
-        yield stop
-        return
-    previous = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
-    for sig in previous:
-        signal.signal(sig, lambda _signum, _frame: stop.set())
-    try:
-        yield stop
-    finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
 
 
 @contextlib.contextmanager

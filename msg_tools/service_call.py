@@ -18,7 +18,8 @@ from typing import Any
 import yaml
 
 from msg_tools.errors import UnknownMessageTypeError
-from msg_tools.live import absolute_topic, private_node, stop_on_signals
+from msg_tools.live import absolute_topic, private_node
+from msg_tools.ros_node import stop_on_signals
 from msg_tools.yaml_echo import message_to_yaml
 
 __all__ = ["CALL_NODE_NAME", "ServiceCallError", "call_service", "fill_message", "get_service_class"]
