@@ -36,6 +36,8 @@ from kinematic_estimator.interface import GROUND_TRUTH_NAMESPACE, OUTPUT_TYPES, 
 from kinematic_estimator.offline.batch_encoder import BatchEncoder
 from kinematic_estimator.offline.input_decoder import OFFSET, DecodedInputs, InputDecoder
 from kinematic_estimator.offline.smoothing import Tuning, estimate_offline
+from kinematic_estimator.offline.topics import Remapping, check_tactile_inputs
+from msg_tools.arguments import check_not_an_input
 from msg_tools.bag import BagReader, BagWriter, MessageBatch
 from msg_tools.cdr_columns import gather_rows
 
@@ -77,20 +79,29 @@ class EstimateSummary:
             self.rejected[reason] = self.rejected.get(reason, 0) + count
 
 
-def tactile_total(reader: BagReader, input_mode: str) -> int:
+def tactile_total(reader: BagReader, input_mode: str, remapping: Remapping | None = None) -> int:
     """The number of tactile messages in the bag (what the read phase's progress counts)."""
-    names = {absolute(topic) for topic in TACTILE_TOPICS[input_mode]}
+    topic = (remapping or Remapping()).topic
+    names = {topic(name) for name in TACTILE_TOPICS[input_mode]}
     return sum(t.message_count for t in reader.info.topics if t.name in names)
 
 
 class OutputWriter:
     """The output bag's side of a run: its topics, ground truth copied, estimates encoded and written."""
 
-    def __init__(self, writer: BagWriter, reader: BagReader, config: EstimatorConfig, summary: EstimateSummary) -> None:
+    def __init__(
+        self,
+        writer: BagWriter,
+        reader: BagReader,
+        config: EstimatorConfig,
+        summary: EstimateSummary,
+        remapping: Remapping | None = None,
+    ) -> None:
         self.writer, self.summary = writer, summary
+        self.topic = (remapping or Remapping()).topic  # the bag topic of each output
         self.encoder = BatchEncoder(config.base_frame_id, config.geometry, config.publish_markers)
         for topic, type_name in OUTPUT_TYPES.items():
-            writer.add_topic(absolute(topic), type_name)
+            writer.add_topic(self.topic(topic), type_name)
         self.truth = [t.name for t in reader.info.topics if t.name.startswith(_GROUND_TRUTH_PREFIX)]
         for topic in reader.info.topics:
             if topic.name in self.truth:
@@ -116,7 +127,7 @@ class OutputWriter:
         self.summary.estimates += len(samples)
         self.summary.published += int(np.count_nonzero((solution.flags & UNUSABLE_FLAGS) == 0))
         for rows in self.encoder.encode(samples, solution):
-            self.writer.write_rows([absolute(t) for t in rows.topics], list(rows.payloads), rows.stamp_ns)
+            self.writer.write_rows([self.topic(t) for t in rows.topics], list(rows.payloads), rows.stamp_ns)
 
 
 def feed(pipeline: EstimatorPipeline, inputs: DecodedInputs) -> FilteredBatch:
@@ -151,6 +162,7 @@ def estimate_bag(
     overwrite: bool = False,
     progress: Progress | None = None,
     tuning: Tuning | None = None,
+    remapping: Remapping | None = None,
 ) -> EstimateSummary:
     """Run the estimator over ``in_bag`` and write its outputs (plus any ground truth) to ``out_bag``.
 
@@ -160,33 +172,56 @@ def estimate_bag(
         tuning: ``--offline`` only: phase 2, how each contact's filter model and process noise
             (one q, or one per interval) are chosen from its whole record
             (:data:`kinematic_estimator.offline.smoothing.Tuning`); None: the configuration's.
+        remapping: the bag topics of the node's inputs and outputs (default: the node's names in
+            the root namespace), as ``--ros-args -r`` gives them to the node.
 
     Raises:
-        BagError: the input cannot be read (what was estimated before the damage is kept).
+        BagError: the input cannot be read (what was estimated before the damage is kept), or it
+            lacks the tactile inputs (nothing is written then).
+        ValueError: ``out_bag`` is, holds or lies inside ``in_bag``.
     """
+    remapping = remapping or Remapping()
+    check_not_an_input(out_bag, [in_bag])
     summary = EstimateSummary()
     pipeline = EstimatorPipeline(config)
     report = progress or (lambda phase, done, total: None)
     writing = {"overwrite": overwrite, "background": True, "zstd_level": ZSTD_LEVEL}
-    with BagReader(in_bag) as reader, BagWriter(out_bag, **writing) as writer:
-        output = OutputWriter(writer, reader, config, summary)
-        decoder = InputDecoder(config.input_mode, config.geometry.arm_radius_m, reader.info.path)
-        total = tactile_total(reader, config.input_mode)
-        if offline:
-            estimate_offline(reader, decoder, pipeline, output, report, total, tuning)
-        else:
-            for batch in reader.batches():
-                output.copy_truth(batch)
-                inputs = decoder.decode(batch.take(decoder.inputs(batch)))
-                summary.inputs += inputs.tactile
-                summary.reject(inputs.rejected)
-                output.emit(pipeline, feed(pipeline, inputs))
-                report("read", summary.inputs, total)
-            output.emit(pipeline, FilteredBatch.from_samples(pipeline.flush()))
-            summary.pairing = pipeline.pairing_counters
-            summary.tuning = [f"{side}: {describe_filter(f)}" for side, f in zip(SIDES, pipeline.filters, strict=True)]
+    with BagReader(in_bag) as reader:
+        check_tactile_inputs(reader.info, config.input_mode, remapping)  # before anything is written
+        with BagWriter(out_bag, **writing) as writer:
+            _estimate(reader, writer, pipeline, summary, offline, report, tuning, remapping)
     summary.reject(dict(pipeline.counters.rejected))
     return summary
+
+
+def _estimate(
+    reader: BagReader,
+    writer: BagWriter,
+    pipeline: EstimatorPipeline,
+    summary: EstimateSummary,
+    offline: bool,
+    report: Progress,
+    tuning: Tuning | None,
+    remapping: Remapping,
+) -> None:
+    """:func:`estimate_bag` between the opened input and output bags."""
+    config = pipeline.config
+    output = OutputWriter(writer, reader, config, summary, remapping)
+    decoder = InputDecoder(config.input_mode, config.geometry.arm_radius_m, reader.info.path, remapping.topic)
+    total = tactile_total(reader, config.input_mode, remapping)
+    if offline:
+        estimate_offline(reader, decoder, pipeline, output, report, total, tuning)
+        return
+    for batch in reader.batches():
+        output.copy_truth(batch)
+        inputs = decoder.decode(batch.take(decoder.inputs(batch)))
+        summary.inputs += inputs.tactile
+        summary.reject(inputs.rejected)
+        output.emit(pipeline, feed(pipeline, inputs))
+        report("read", summary.inputs, total)
+    output.emit(pipeline, FilteredBatch.from_samples(pipeline.flush()))
+    summary.pairing = pipeline.pairing_counters
+    summary.tuning = [f"{side}: {describe_filter(f)}" for side, f in zip(SIDES, pipeline.filters, strict=True)]
 
 
 def terminal_progress(phase: str, done: int, total: int) -> None:

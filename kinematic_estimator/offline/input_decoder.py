@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import collections
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -61,10 +62,13 @@ class DecodedInputs:
 class InputDecoder:
     """Reads the tactile and offset inputs of batches of one bag (``input_mode``: angle or point)."""
 
-    def __init__(self, input_mode: str, arm_radius_m: float, where: object = "") -> None:
-        right, left = (absolute(t) for t in TACTILE_TOPICS[input_mode])
+    def __init__(
+        self, input_mode: str, arm_radius_m: float, where: object = "", topic: Callable[[str], str] = absolute
+    ) -> None:
+        """``topic`` gives the bag topic of each of the node's input names (its remapping)."""
+        right, left = (topic(t) for t in TACTILE_TOPICS[input_mode])
         self.point_mode = input_mode == "point"
-        self._kinds = {right: 0, left: 1, absolute(LEFT_OFFSET_TOPIC): OFFSET}
+        self._kinds = {right: 0, left: 1, topic(LEFT_OFFSET_TOPIC): OFFSET}
         self._classes = {
             0: get_message_class(TACTILE_TYPES[input_mode]),
             1: get_message_class(TACTILE_TYPES[input_mode]),

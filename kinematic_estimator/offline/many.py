@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from kinematic_estimator.core.config import EstimatorConfig
+from kinematic_estimator.offline.topics import Remapping
 from msg_tools.errors import BagError, BagNotFoundError, BagWarning, one_line
 
 __all__ = ["Outcome", "bags_in", "estimate_many", "is_bag", "output_paths"]
@@ -108,6 +109,7 @@ def _run_one(
     offline: bool,
     overwrite: bool,
     here: Callable[[int, str, int, int], None] | None = None,
+    remapping: Remapping | None = None,
 ) -> Outcome:
     """One bag (in a worker process, or in this one): an Outcome, never an exception."""
     from kinematic_estimator.offline.estimate import estimate_bag
@@ -128,7 +130,9 @@ def _run_one(
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", BagWarning)
         try:
-            summary = estimate_bag(in_bag, out_bag, config, offline=offline, overwrite=overwrite, progress=report)
+            summary = estimate_bag(
+                in_bag, out_bag, config, offline=offline, overwrite=overwrite, progress=report, remapping=remapping
+            )
         except (BagError, OSError, ValueError) as exc:
             error = one_line(exc)
         except Exception as exc:  # an unexpected failure must not take the other bags with it
@@ -146,6 +150,7 @@ def estimate_many(
     jobs: int | None = None,
     progress: Callable[[str, int, int], None] | None = None,
     on_outcome: Callable[[Outcome], None] | None = None,
+    remapping: Remapping | None = None,
 ) -> list[Outcome]:
     """Estimate every bag into ``out_dir`` (created if missing), ``jobs`` at a time; outcomes in input order.
 
@@ -155,7 +160,7 @@ def estimate_many(
     outs = output_paths(bags, out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     workers = max(1, min(jobs or os.cpu_count() or 1, len(bags)))
-    totals = _tactile_totals(bags, config)
+    totals = _tactile_totals(bags, config, remapping)
     phases = _PHASES[offline]
     done: dict[tuple[int, str], int] = {}
     grand_total = sum(totals) * len(phases)
@@ -172,7 +177,7 @@ def estimate_many(
     results: list[Outcome | None] = [None] * len(bags)
     if workers == 1:  # one at a time: here, no worker process to start
         for index, (bag, out) in enumerate(zip(bags, outs, strict=True)):
-            results[index] = outcome = _run_one(index, bag, out, config, offline, overwrite, take)
+            results[index] = outcome = _run_one(index, bag, out, config, offline, overwrite, take, remapping)
             if on_outcome is not None:
                 on_outcome(outcome)
         return [r for r in results if r is not None]
@@ -180,7 +185,7 @@ def estimate_many(
     reports = context.SimpleQueue() if progress is not None else None
     with concurrent.futures.ProcessPoolExecutor(workers, context, _start_worker, (reports,)) as pool:
         futures = {
-            pool.submit(_run_one, i, bag, out, config, offline, overwrite): i
+            pool.submit(_run_one, i, bag, out, config, offline, overwrite, None, remapping): i
             for i, (bag, out) in enumerate(zip(bags, outs, strict=True))
         }
         pending = set(futures)
@@ -200,7 +205,7 @@ def estimate_many(
     return [r for r in results if r is not None]
 
 
-def _tactile_totals(bags: Sequence[Path], config: EstimatorConfig) -> list[int]:
+def _tactile_totals(bags: Sequence[Path], config: EstimatorConfig, remapping: Remapping | None) -> list[int]:
     """The tactile messages of each bag (0 for one that cannot be opened: its worker will say why)."""
     from kinematic_estimator.offline.estimate import tactile_total
     from msg_tools.bag import BagReader
@@ -211,7 +216,7 @@ def _tactile_totals(bags: Sequence[Path], config: EstimatorConfig) -> list[int]:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", BagWarning)  # its worker reports them
                 with BagReader(bag) as reader:
-                    totals.append(tactile_total(reader, config.input_mode))
+                    totals.append(tactile_total(reader, config.input_mode, remapping))
         except (BagError, OSError):
             totals.append(0)
     return totals
