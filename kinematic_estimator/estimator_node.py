@@ -57,6 +57,9 @@ sections is for this node (:mod:`msg_tools.parameters`; ``msg_tools estimate --p
 same files with the same verdicts). At run time a parameter change is checked in the on-set
 callback (a refused change keeps the old values) and applied in the post-set callback (the
 filters restart), as ros2/demos' ``set_parameters_callback.py`` does.
+
+About 500 lines, one class: the node's wiring (inputs, outputs, parameters, services, diagnostics)
+reads best in one place; the work is in the pipeline, the input stage and the encoders.
 """
 
 from __future__ import annotations

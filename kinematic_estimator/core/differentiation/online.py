@@ -8,6 +8,9 @@ start-up, wrap-around, rejected samples and outliers, and the fixed lag: ``docs/
 Cost (F and Q cached per dt_ns): ``update`` ~3 us (CJ, angle only; ~4 us with a measured rate or a
 50 ms lag window), ``state_at`` ~1.4 us ahead and ~20 us 50 ms behind at 1 kHz (a 50-sample
 backward pass).
+
+About 510 lines, kept in one file: the per-sample update and its batch path
+(:meth:`AngleFilter.update_batch`) share the filter's state and must stay bit for bit in step.
 """
 
 from __future__ import annotations
