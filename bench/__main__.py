@@ -6,6 +6,8 @@
    where the time goes.
 3. :mod:`bench.bench_accuracy`: rates and accelerations at the default tuning against the best
    tuning of each method, on the exact ground truth.
+4. :mod:`bench.bench_self_tuning`: the auto defaults against every fixed tuning on motions whose
+   speed changes; the adaptation's CPU cost.
 
 ``--quick`` is a smoke run (well under a minute); ``--only`` picks parts; ``--repeat N`` runs the
 node measurements N times (medians) and the offline ones N times (each one's best: a shared machine
@@ -21,7 +23,7 @@ import sys
 import time
 from collections.abc import Callable, Sequence
 
-from bench import bench_accuracy, bench_node, bench_offline
+from bench import bench_accuracy, bench_node, bench_offline, bench_self_tuning
 
 __all__ = ["PARTS", "main"]
 
@@ -43,10 +45,16 @@ def _accuracy(args: argparse.Namespace, command: str) -> None:
     bench_accuracy.print_out_of_sample(bench_accuracy.out_of_sample(args.quick))
 
 
+def _self_tuning(args: argparse.Namespace, command: str) -> None:
+    bench_self_tuning.print_results(bench_self_tuning.run(args.quick), command)
+    bench_self_tuning.print_costs(bench_self_tuning.costs(args.quick))
+
+
 PARTS: dict[str, Callable[[argparse.Namespace, str], None]] = {
     "node": _node,
     "offline": _offline,
     "accuracy": _accuracy,
+    "self_tuning": _self_tuning,
 }
 
 

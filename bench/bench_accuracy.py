@@ -1,9 +1,10 @@
 """Part 3: accuracy of the rates and accelerations, each method at its default against its best.
 
 On synthesised trajectories (:func:`kinematic_estimator.offline.synth.trajectory`: exact closed-form truth, seeded
-white noise on the angles) -- the paper's scenario (:class:`~kinematic_estimator.offline.synth.Scenario` defaults)
-and the same motion three times faster (every frequency x3, every acceleration amplitude x9, so the
-angles trace the same path in a third of the time) -- at 100 Hz and 1 kHz, 10 s, with angle noise
+white noise on the angles) -- the paper's scenario (:class:`~kinematic_estimator.offline.synth.Scenario` defaults),
+the same motion 4x slower, 3x and 10x faster (every frequency xk, every acceleration amplitude xk^2,
+so the angles trace the same path), and the paper's with stamps jittered by +-20 % of the period
+-- at 100 Hz and 1 kHz, 10 s, with angle noise
 1e-4, 1e-3 and 1e-2 rad: the RMS error against :func:`kinematic_estimator.offline.synth.ground_truth` of theta',
 theta'', l', l'', d', d'' (both contacts / links) and p3'' (both components), over 1 s <= t <= T -
 0.1 s, for
@@ -13,11 +14,12 @@ theta'', l', l'', d', d'' (both contacts / links) and p3'' (both components), ov
 * the online filter at zero delay and with fixed lags of 20 and 50 ms,
 * the offline RTS smoother (:func:`~kinematic_estimator.core.differentiation.smooth_rts`),
 
-each at its default (``filter.noise_rad`` = the true noise, everything else the node's defaults),
+each at its default (the node's parameters as shipped: ``filter.model``, ``noise_rad`` and
+``bandwidth_hz`` auto, so nothing about the sensor or the motion is given),
 set by the tuning rule of the README (:func:`suggested_filter`: from the sensor's noise and rate
 and the motion's highest frequency), and tuned against the truth by a grid search over bandwidth
 and model (finite differences: over the stencil span), every quantity tuned separately: the best
-that family can do. The defaults
+that family can do (the true noise given). The defaults
 run through :class:`~kinematic_estimator.core.pipeline.EstimatorPipeline` -- which also gives the
 output lag it actually incurs -- and the grid through the per-contact filters of
 :mod:`bench.bench_differentiation` plus :func:`~kinematic_estimator.core.kinematics.solve` (the
@@ -85,7 +87,8 @@ _SHORT = {"constant_acceleration": "CA", "constant_jerk": "CJ"}
 _WITHIN = 1.2  # target: default within 1.2x of the truth-tuned figure
 _LAG_GAIN = 0.35  # target: 50 ms fixed lag at most 0.35x the zero-delay acceleration error
 _MAX_DELAY_S = 0.1  # largest shift tried (s): the RMS window leaves 0.1 s at the end
-GRID_BANDWIDTHS_HZ = (*BANDWIDTHS_HZ, 25.0, 30.0, 40.0)  # fast motion with a good sensor wants > 20 Hz
+# from very slow motion with a poor sensor to 10x faster with a good one
+GRID_BANDWIDTHS_HZ = (0.3, 0.5, 0.7, *BANDWIDTHS_HZ, 25.0, 30.0, 40.0, 55.0, 75.0, 100.0)
 _CA_ABOVE_RAD = 3e-3  # the rule's model switch: constant acceleration for noisier sensors (causal, fixed lag)
 
 
@@ -101,7 +104,14 @@ def fast_scenario(base: Scenario, factor: float = 3.0) -> Scenario:
     return replace(base, theta_accel_terms=faster(base.theta_accel_terms))
 
 
-SCENARIOS = {"paper": Scenario(), "fast x3": fast_scenario(Scenario())}
+SCENARIOS = {
+    "slow x0.25": fast_scenario(Scenario(), 0.25),
+    "paper": Scenario(),
+    "fast x3": fast_scenario(Scenario()),
+    "fast x10": fast_scenario(Scenario(), 10.0),
+    "paper, jittered": Scenario(),
+}
+JITTER = {"paper, jittered": 0.2}  # stamps jittered uniformly by +- this fraction of the period
 
 
 def motion(scenario: Scenario) -> tuple[float, float]:
@@ -174,9 +184,10 @@ def _quantities(
     return np.stack([rate, accel, sol.l_rate, sol.l_accel, sol.d_rate, sol.d_accel, sol.p3_accel], axis=1)
 
 
-def _make_case(scenario: Scenario, rate_hz: float, noise_rad: float, duration_s: float) -> _Case:
-    config = estimator_config(default_values() | {"filter.noise_rad": noise_rad})
-    sc = replace(scenario, rate_hz=rate_hz, noise_rad=noise_rad, duration_s=duration_s)
+def _make_case(name: str, rate_hz: float, noise_rad: float, duration_s: float) -> _Case:
+    config = estimator_config(default_values())  # the defaults: nothing about the sensor or the motion given
+    jitter_s = JITTER.get(name, 0.0) / rate_hz
+    sc = replace(SCENARIOS[name], rate_hz=rate_hz, noise_rad=noise_rad, duration_s=duration_s, jitter_s=jitter_s)
     traj = trajectory(sc, config.geometry.left_arm_offset_m)
     exact = ground_truth(traj, config)
     truth = np.stack(
@@ -240,7 +251,7 @@ def _delay_ms(case: _Case, estimate: NDArray[np.float64]) -> float:
     return 1e3 * shift / rate_hz
 
 
-def _grid(method: str, noise_rad: float, quick: bool) -> dict[str, FilterConfig | int]:
+def _grid(method: str, noise_rad: float, rate_hz: float, quick: bool) -> dict[str, FilterConfig | int]:
     if method == FD:
         return {f"span {s}": s for s in (SPANS[:7] if quick else SPANS)}
     lag = family(method)[1]
@@ -250,16 +261,18 @@ def _grid(method: str, noise_rad: float, quick: bool) -> dict[str, FilterConfig 
         f"{_SHORT[m]} {bw:g} Hz": FilterConfig(model=m, noise_rad=noise_rad, bandwidth_hz=bw, fixed_lag_s=lag)
         for m in models
         for bw in bandwidths
+        if bw <= 0.4 * rate_hz
     }
 
 
 def run_case(scenario: str, rate_hz: float, noise_rad: float, quick: bool = False) -> CaseResult:
     """Every method on one trajectory: default (through the pipeline), truth-tuned grid, lag, delay."""
-    case = _make_case(SCENARIOS[scenario], rate_hz, noise_rad, 3.0 if quick else DURATION_S)
+    case = _make_case(scenario, rate_hz, noise_rad, 3.0 if quick else DURATION_S)
     default, rule, tuned, lags, delays, check = {}, {}, {}, {}, {}, 0.0
     for method in METHODS:
         grid = {
-            name: _rms(case, _per_contact(case, method, cfg)) for name, cfg in _grid(method, noise_rad, quick).items()
+            name: _rms(case, _per_contact(case, method, cfg))
+            for name, cfg in _grid(method, noise_rad, rate_hz, quick).items()
         }
         tuned[method] = best(grid)
         if method != FD:
@@ -363,9 +376,9 @@ def _reference_row(rate_hz: float, noise_rad: float, quick: bool) -> tuple[str, 
 
     cells = []
     for method in FAMILIES:
-        grid = {name: rms(method, config) for name, config in _grid(method, noise_rad, quick).items()}
+        grid = {name: rms(method, config) for name, config in _grid(method, noise_rad, rate_hz, quick).items()}
         tuned = np.array([e for e, _s in best(grid)])
-        default = rms(method, FilterConfig(noise_rad=noise_rad, fixed_lag_s=family(method)[1]))
+        default = rms(method, replace(estimator_config(default_values()).filter, fixed_lag_s=family(method)[1]))
         rule = rms(method, suggested_filter(noise_rad, rate_hz, 1.3, 0.1, method))
         cells.append(f"{np.max(default / tuned):.2f} / {np.max(rule / tuned):.2f}")
     return (f"{rate_hz:g} Hz, {noise_rad:g} rad", *cells)
@@ -385,7 +398,8 @@ def print_results(results: Sequence[CaseResult], command: str) -> None:
     print(f"command: {command}")
     units = ", ".join(f"{q} {u}" for q, u in zip(QUANTITIES, UNITS, strict=True))
     print(f"RMS error over {SKIP_S:g} s <= t <= T - {TAIL_S:g} s; units: {units}")
-    print("default: the node's parameters with filter.noise_rad = the true noise; tuned: per quantity, over the grid")
+    print("default: the node's parameters as shipped (model, noise and bandwidth auto); tuned: the true noise")
+    print("given, per quantity, the best model and bandwidth of the grid (a bound no one fixed setting reaches)")
     for result in results:
         _print_case(result)
     print("\nsummary: worst ratio to truth-tuned over the 7 quantities, per family (0 ms / 20 ms / 50 ms / RTS;")

@@ -493,7 +493,10 @@ def main(args: list[str] | None = None) -> int:
         NODE_NAME,
         "Two-link object kinematics from tactile contact angles. "
         "Run: ros2 run kinematic_estimator estimator_node --ros-args --params-file config/estimator.yaml",
-        parameters=[ParameterHelp(s.name, s.default, s.description, s.low, s.high, s.choices) for s in PARAMETERS],
+        parameters=[
+            ParameterHelp(s.name, s.default, s.description, s.low, s.high, s.choices, AUTO if s.auto else None)
+            for s in PARAMETERS
+        ],
         args=args,
         startup_errors=(StartupError, ParameterFileError),
         run=spin,

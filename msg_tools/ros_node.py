@@ -128,13 +128,17 @@ class ParameterNode(Node):
     def accept_integers_for_doubles(self) -> None:
         """At run time too (``ros2 param set NODE bandwidth_hz 4``): a pre-set callback turns an
         integer (list) for a statically typed double (list) into that double (list) before rclpy
-        checks the type."""
+        checks the type, and an integer for a number-or-string parameter into a double."""
 
         def convert(parameters: list[Parameter]) -> list[Parameter]:
             out = []
             for parameter in parameters:
-                if self.has_parameter(parameter.name) and not self.describe_parameter(parameter.name).dynamic_typing:
-                    value = as_declared(parameter.value, self.get_parameter(parameter.name).value)
+                if self.has_parameter(parameter.name):
+                    value = parameter.value
+                    if not self.describe_parameter(parameter.name).dynamic_typing:
+                        value = as_declared(value, self.get_parameter(parameter.name).value)
+                    elif type(value) is int:  # a number-or-string parameter (descriptor's or_string): a double
+                        value = float(value)
                     if value is not parameter.value:
                         parameter = Parameter(parameter.name, value=value)
                 out.append(parameter)
@@ -164,6 +168,7 @@ class ParameterHelp(NamedTuple):
     low: float | None = None
     high: float | None = None
     choices: Sequence[str] = ()
+    or_string: str | None = None  # a number-or-string parameter (``descriptor(or_string=...)``): the string
 
 
 def _type_name(value: Any) -> str:
@@ -184,7 +189,8 @@ def parameter_help(parameters: Sequence[ParameterHelp]) -> str:
             if isinstance(p.default, bool)
             else str(p.default)
         )
-        facts = [_type_name(p.default), f"default {default}"]
+        kind = f"double or '{p.or_string}'" if p.or_string is not None else _type_name(p.default)
+        facts = [kind, f"default {default}"]
         if p.low is not None:
             facts.append(f"{p.low:g} .. {p.high:g}")
         if p.choices:

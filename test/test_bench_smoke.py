@@ -1,4 +1,4 @@
-"""``python -m bench --quick`` runs to the end and prints its three tables, so the benchmarks cannot rot.
+"""``python -m bench --quick`` runs to the end and prints its four tables, so the benchmarks cannot rot.
 
 Nothing here judges a number: the benchmarks print their measurements beside their targets, and
 this test only checks that every part ran (exit code 0) and printed its table headers. The run
@@ -21,11 +21,12 @@ HEADERS = (
     "== 1. Node throughput and latency",
     "== 2. Offline throughput",
     "== 3. Accuracy",
+    "== 4. Self-tuning",
 )
-COLUMNS = ("lat med ms", "x rosbags", "truth-tuned")  # one column heading of each part's main table
+COLUMNS = ("lat med ms", "x rosbags", "truth-tuned", "auto per pair us")  # one column heading of each part's main table
 
 
-def test_quick_bench_runs_and_prints_its_three_tables() -> None:
+def test_quick_bench_runs_and_prints_its_four_tables() -> None:
     env = dict(os.environ)
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     env["ROS_DOMAIN_ID"] = os.environ["ROS_DOMAIN_ID"]

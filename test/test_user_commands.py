@@ -380,7 +380,8 @@ def test_the_nodes_help_lists_every_parameter_with_type_default_and_range() -> N
         "  arm_radius (double; default 0.06; 0.0001 .. 10)",
         "  left_arm_offset (double array; default [-0.6, 0.0]; -100 .. 100)",
         "  sync.queue_size (integer; default 20; 1 .. 10000)",
-        "  filter.model (string; default 'constant_jerk'; one of constant_acceleration, constant_jerk)",
+        "  filter.model (string; default 'auto'; one of auto, constant_acceleration, constant_jerk)",
+        "  filter.bandwidth_hz (double or 'auto'; default 'auto'; 0.001 .. 500)",
         "  publish_markers (bool; default true)",
     ):
         assert line + "\n" in estimator.stdout, line

@@ -176,7 +176,8 @@ class EstimateVerb(Verb):
             "paths",
             nargs="+",
             metavar="PATH",
-            help="IN_BAG OUT_BAG; or bags and folders of bags, then the output folder (or give it with -o)",
+            help="IN_BAG OUT_BAG: the bag of tactile inputs (directory or .mcap) and the bag directory to write "
+            "the outputs (and ground truth) to; or bags and folders of bags, then the output folder (or -o)",
         )
         parser.add_argument("-o", "--output-dir", metavar="OUT_FOLDER", help="every bag into OUT_FOLDER/<its name>")
         parser.add_argument(

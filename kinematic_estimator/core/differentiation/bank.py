@@ -34,7 +34,8 @@ alone was tried and is erratic: at 100 Hz it can be off 5x and send the posterio
 
 Start-up: every member starts from a diffuse prior and runs the exact (batched) covariance
 recursion until the gains of the members that matter (at least half the chosen bandwidth) are
-within 2 % of their steady state; only then do the members switch to their steady-state gains.
+within 2 % of their steady state, or for 1 s at most (the exact phase costs ~5x the steady one);
+then the members switch to their steady-state gains.
 
 Jitter: every member is propagated by the exact F of each sample's interval, with the steady-state
 gains of the nominal interval (the median of recent intervals); the gains are recomputed when the
@@ -81,6 +82,9 @@ _FAR_MEMBERS = 3  # a MAP member this many grid steps from the last is believed 
 _FAR_PERSIST_NS = 30_000_000  # ... this long (ns)
 
 _CONVERGED = 0.02  # relative gain difference at which a member counts as converged to its steady state
+# The exact phase costs ~5x the steady one: after this long (s) every member switches anyway (a slow
+# member's state already follows the data; only its gain was still above the steady one).
+_EXACT_MAX_S = 1.0
 
 
 def bandwidth_grid(min_hz: float, max_hz: float, per_decade: int) -> NDArray[np.float64]:
@@ -335,13 +339,13 @@ class BandwidthBank:
 
     def _check_converged(self) -> None:
         """Switch to the steady-state gains once the members that matter have converged."""
-        p = self._exact_p
-        gain = p[:, :, 0] / (p[:, 0, 0] + 1.0)[:, None] / self._scale
+        p = self._exact_p  # the updated covariance of the scaled states, R = 1: its first column is the gain
+        gain = p[:, :, 0] / self._scale
         _, chosen_hz = self.chosen
         matter = self.design.bandwidths_hz >= 0.5 * chosen_hz
         scale = np.abs(self._gain[:, :3]) + 1e-300
         worst = float((np.abs(gain[:, :3] - self._gain[:, :3]) / scale)[matter].max())
-        if worst < _CONVERGED:
+        if worst < _CONVERGED or self._now_ns - self._exact_since_ns > _EXACT_MAX_S * 1e9:
             self._exact_p = None
 
     def _weights(self) -> None:

@@ -69,7 +69,10 @@ SPREAD_PER_S = 0.3  # the track's log-bandwidth falls by at most this times f pe
 END_TIME_CONSTANTS = 3.0  # rho -> 1 over this many 1 / (2 pi f) before the end
 EDGE_S = 0.5  # the risk is averaged without this much at either end
 OFFLINE_BLOCK_S = 0.02  # the bank's posterior blocks (memory: members x samples / block)
-_FALLBACK_RATIO = 0.7  # rho for records too short to estimate it
+_FALLBACK_RATIO = 0.7  # rho for records too short to estimate it (the usual choice on long ones: 0.6-0.7)
+# Shortest segment (s) whose rho is estimated: on shorter ones the pilot risk, averaged over a few
+# seconds, is dominated by chance (3 s at 100 Hz chose 1.3 where 0.6 was right).
+MIN_RISK_S = 4.0
 _RISK_SAMPLES = 20_000  # samples the risk is averaged over (a subsample of long records: memory)
 _OMEGA = np.geomspace(1e-6, math.pi, 400)  # rad per sample: the noise gains' quadrature points
 _TABLE_POINTS = 80  # log-bandwidth grid of the noise-gain tables
@@ -266,7 +269,7 @@ def _choose(
 ) -> tuple[float, float]:
     """(rate rho, accel rho) of one segment (module doc, step 2)."""
     duration_s = (t_ns[-1] - t_ns[0]) * 1e-9
-    if duration_s < 4.0 * EDGE_S:
+    if duration_s < MIN_RISK_S:
         return (_FALLBACK_RATIO, _FALLBACK_RATIO)
     span = (log_track.min() + math.log(min(RATIOS)) - 0.2, log_track.max() + math.log(PILOT_FACTOR * max(RATIOS)) + 0.2)
     gains = _NoiseGains(order, dt_s, span, variance)
