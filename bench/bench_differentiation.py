@@ -98,7 +98,10 @@ def run_causal(stamps: NDArray[np.int64], angles: NDArray[np.float64], config: F
 
 
 def run_fixed_lag(stamps: NDArray[np.int64], angles: NDArray[np.float64], config: FilterConfig) -> NDArray[np.float64]:
-    """Fixed-lag output, (N, 3): each sample's state once the newest stamp is fixed_lag_s past it.
+    """Fixed-lag output, (N, 3): each sample's state smoothed with as many later samples as the lag
+    allows -- read after the last update whose stamp is at most fixed_lag_s past it (on regular
+    stamps with a lag of whole periods: exactly fixed_lag_s past it; on jittered ones the next
+    sample would push it out of the lag window).
 
     Samples never that far behind the newest one (the last fixed_lag_s) stay NaN.
     """
@@ -107,10 +110,12 @@ def run_fixed_lag(stamps: NDArray[np.int64], angles: NDArray[np.float64], config
     out = np.full((stamps.size, 3), np.nan)
     times = stamps.tolist()
     pending = 0
-    for stamp, angle in zip(times, angles.tolist(), strict=True):
+    for i, (stamp, angle) in enumerate(zip(times, angles.tolist(), strict=True)):
         f.update(stamp, angle)
-        while times[pending] <= stamp - lag_ns:
-            out[pending] = f.state_at(times[pending])
+        following = times[i + 1] if i + 1 < len(times) else stamp + 1  # the last: what is lag_s past it
+        while times[pending] < following - lag_ns:
+            if times[pending] >= stamp - lag_ns:
+                out[pending] = f.state_at(times[pending])
             pending += 1
     return out
 

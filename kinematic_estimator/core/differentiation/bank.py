@@ -77,10 +77,6 @@ NOISE_FLOOR_RAD = 1e-6
 
 _DT_CHANGE = 0.02  # relative change of the nominal interval that recomputes the gains
 
-_FAR_MEMBERS = 3  # a MAP member this many grid steps from the last is believed after it persisted ...
-
-_FAR_PERSIST_NS = 30_000_000  # ... this long (ns)
-
 _CONVERGED = 0.02  # relative gain difference at which a member counts as converged to its steady state
 # The exact phase costs ~5x the steady one: after this long (s) every member switches anyway (a slow
 # member's state already follows the data; only its gain was still above the steady one).
@@ -238,7 +234,6 @@ class BandwidthBank:
         self._nis = 1.0
         self.block_count = 0
         self.block_log_likelihood: NDArray[np.float64] | None = None
-        self._pending_map: tuple[int, int] | None = None  # (far MAP candidate, since when ns)
         self.map_index = None
         self._now_ns = int(stamps_ns[0])
         self._weights()
@@ -256,7 +251,6 @@ class BandwidthBank:
         self._starting = False
         n = self._acc_n
         if n:
-            self.map_index = None  # the first posterior of the data: no earlier choice to hold on to
             self._update_posterior()
 
     def _exact_model(self, dt_ns: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -351,20 +345,12 @@ class BandwidthBank:
     def _weights(self) -> None:
         """The MAP member and the posterior weights of its window (same model), renormalised.
 
-        A MAP member far from the last one (:data:`_FAR_MEMBERS` grid steps) is believed only once
-        the MAP has stayed near it for :data:`_FAR_PERSIST_NS`: a few samples' evidence for a
-        distant bandwidth is often noise, and a distant member's derivatives can be far off.
+        The MAP is believed at once, however far it moved: holding on to the last one for even
+        30 ms made the output lag the start of a fast transfer (2.4x the best fixed filter's rate
+        error at 1 kHz, 1e-4 rad) and helped on no motion measured (bench part 4, sines of part 3).
         """
         best = int(np.argmax(self.posterior))
-        last = getattr(self, "map_index", None)
         k, half = self.per_order, self.settings.window
-        pending, self._pending_map = self._pending_map, None
-        if last is not None and abs(best % k - last % k) >= _FAR_MEMBERS:
-            now = self._now_ns
-            since = pending[1] if pending is not None and abs(best - pending[0]) < _FAR_MEMBERS else now
-            if now - since < _FAR_PERSIST_NS:
-                self._pending_map = (best, since)
-                best = last
         group, index = divmod(best, k)
         lo, hi = max(0, index - half), min(k, index + half + 1)
         self._mix_slice = slice(group * k + lo, group * k + hi)
