@@ -73,6 +73,7 @@ _FALLBACK_RATIO = 0.7  # rho for records too short to estimate it (the usual cho
 # Shortest segment (s) whose rho is estimated: on shorter ones the pilot risk, averaged over a few
 # seconds, is dominated by chance (3 s at 100 Hz chose 1.3 where 0.6 was right).
 MIN_RISK_S = 4.0
+BANDWIDTH_STEPS_PER_DECADE = 80  # the smoother's bandwidths along the record are rounded to these
 _RISK_SAMPLES = 20_000  # samples the risk is averaged over (a subsample of long records: memory)
 _OMEGA = np.geomspace(1e-6, math.pi, 400)  # rad per sample: the noise gains' quadrature points
 _TABLE_POINTS = 80  # log-bandwidth grid of the noise-gain tables
@@ -208,8 +209,12 @@ def _ramped(log_bw: NDArray[np.float64], ratio: float, t_ns: NDArray[np.int64]) 
 
 
 def _q_of(log_bw: NDArray[np.float64], variance: float, dt_s: float, order: int) -> NDArray[np.float64]:
-    """q per interval (N - 1,) from the log-bandwidth at each interval's end sample."""
-    cutoff = np.minimum(np.exp(log_bw[1:]), 0.5 / dt_s)
+    """q per interval (N - 1,) from the log-bandwidth at each interval's end sample, the bandwidth
+    rounded to :data:`BANDWIDTH_STEPS_PER_DECADE` steps: q is then constant over runs of intervals,
+    in which the smoother's covariance recursion stops at its fixed point (cost), while a step of
+    3 % in bandwidth moves the error by well under 1 % (its minimum is flat)."""
+    step = math.log(10.0) / BANDWIDTH_STEPS_PER_DECADE
+    cutoff = np.minimum(np.exp(np.round(log_bw[1:] / step) * step), 0.5 / dt_s)
     return variance * dt_s * (math.tau * cutoff) ** (2 * order)
 
 
