@@ -127,25 +127,33 @@ def paused(probe: Probe) -> Iterator[None]:
 
 
 def test_killed_replay_and_killed_estimator_are_restarted_and_recover_clean(probe: Probe, tmp_path: Path) -> None:
+    """A replay killed mid-stream and started again, then the estimator killed and a new one taking
+    over from where the bag was. The second replay plays the bag in two processes (to half-way,
+    then from there), so the estimator is replaced between them: no step races the bag's end."""
     stamps = bag_of(tmp_path / "bag", duration_s=3.0)
+    half_s = 1.5
     replay = replay_args(tmp_path / "bag", wait_for_subscribers=1)
+    first_half = replay_args(tmp_path / "bag", wait_for_subscribers=1, playback_duration=half_s)
+    second_half = replay_args(tmp_path / "bag", wait_for_subscribers=1, start_offset=half_s)
     with Processes(tmp_path) as procs:
         procs.start("e1", ESTIMATOR, estimator_args())
         est = Estimator(probe, publish=False)  # we hear the estimator before the replay starts
         procs.start("r1", REPLAY, replay)
         assert est.wait_outputs(100, 15.0)  # 1 s: more than time_jump_threshold_s
         procs.kill("r1")  # the replay dies mid-stream...
-        procs.start("r2", REPLAY, replay)  # ... and starts again from the beginning of the bag
+        procs.start("r2", REPLAY, first_half)  # ... and starts again
+        assert probe.spin_until(lambda: procs.children["r2"].poll() is not None, 30.0)  # half the bag played
         assert probe.spin_until(lambda: len(runs(est.configs)) == 2 and len(runs(est.configs)[1]) >= 50, 15.0)
-        procs.kill("e1")  # the estimator dies mid-stream...
+        probe.spin_for(0.5)
+        procs.kill("e1")  # the estimator dies with the filters' state...
         probe.spin_for(0.3)
         e1_last = est.latest()
-        with paused(probe):  # ... and a new one takes over to the end of the bag
-            procs.start("e2", ESTIMATOR, estimator_args())
-            est.hear_new_node()
-            first_c = len(est.configs)  # e1's last outputs are in by now, and e2 has had no input yet
-        assert probe.spin_until(lambda: procs.children["r2"].poll() is not None, 20.0)
-        assert procs.children["r2"].returncode == 0
+        procs.start("e2", ESTIMATOR, estimator_args())  # ... and a new one takes over to the end of the bag
+        est.hear_new_node()
+        first_c = len(est.configs)  # e1's last outputs are in by now, and e2 has had no input yet
+        procs.start("r3", REPLAY, second_half)
+        assert probe.spin_until(lambda: procs.children["r3"].poll() is not None, 30.0)
+        assert procs.children["r2"].returncode == 0 and procs.children["r3"].returncode == 0
         probe.spin_for(1.0)
         e2_last = est.latest()
     (a, b), c = runs(est.configs[:first_c]), est.configs[first_c:]  # e1's: split by the replay's jump back
