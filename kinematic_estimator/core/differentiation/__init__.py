@@ -53,6 +53,7 @@ from kinematic_estimator.core.differentiation.online import (
 )
 from kinematic_estimator.core.differentiation.smoother import smooth_blocks, smooth_rts
 from kinematic_estimator.core.differentiation.tuning import (
+    ProcessNoiseTrack,
     RecordTuning,
     describe_record_tuning,
     smooth_record,
@@ -68,6 +69,7 @@ __all__ = [
     "AutoAngleFilter",
     "BatchUpdate",
     "FilterConfig",
+    "ProcessNoiseTrack",
     "RecordTuning",
     "Tuning",
     "UpdateStatus",

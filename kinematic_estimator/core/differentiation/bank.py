@@ -39,7 +39,7 @@ then the members switch to their steady-state gains.
 
 Jitter: every member is propagated by the exact F of each sample's interval, with the steady-state
 gains of the nominal interval (the median of recent intervals); the gains are recomputed when the
-nominal interval changes by more than 2 %.
+nominal interval changes by more than 15 %.
 
 Cost (numpy over the members, 74 members at 1 kHz): ~8 us per sample, plus ~5 us per block of
 samples for the posterior (blocks of ``block_s`` = 5 ms).
@@ -75,7 +75,11 @@ _FLOOR = 1e-300  # smallest posterior weight kept (a member is never ruled out f
 #: (relative to the noise) lose precision, and no tactile sensor is that quiet.
 NOISE_FLOOR_RAD = 1e-6
 
-_DT_CHANGE = 0.02  # relative change of the nominal interval that recomputes the gains
+# Relative change of the nominal interval that recomputes the gains (2.6 ms for the bank). The
+# running median of jittered intervals wanders by several % (+-20 % jitter: 262 recomputations in
+# 10 s at 2 %, 5x the filter's cost); the gains hardly change with it (each member is propagated by
+# its interval's exact F; measured: the same errors to 0.2 % at 15 %).
+_DT_CHANGE = 0.15
 
 _CONVERGED = 0.02  # relative gain difference at which a member counts as converged to its steady state
 # The exact phase costs ~5x the steady one: after this long (s) every member switches anyway (a slow
@@ -171,6 +175,11 @@ class BandwidthBank:
         t[np.arange(count), np.arange(count)] += 1.0 - t.sum(axis=1)
         return t
 
+    @property
+    def block_samples(self) -> int:
+        """Samples per block of the posterior (at the nominal interval)."""
+        return self._block
+
     def transition_for(self, dt_ns: int) -> NDArray[np.float64]:
         """The shared 4-state F for one interval of ``dt_ns`` nanoseconds (cached)."""
         f = self._f_cache.get(dt_ns)
@@ -181,7 +190,7 @@ class BandwidthBank:
         return f
 
     def retune(self, dt_s: float) -> None:
-        """New nominal interval: recompute the gains if it moved by more than 2 % (the members, their
+        """New nominal interval: recompute the gains if it moved by more than 15 % (the members, their
         states and the posterior are kept)."""
         if abs(dt_s - self.dt_s) > _DT_CHANGE * self.dt_s:
             self._configure(dt_s)

@@ -41,7 +41,9 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import math
+from array import array
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -56,6 +58,7 @@ from kinematic_estimator.core.differentiation.smoother import smooth_rts
 from kinematic_estimator.core.differentiation.steady_state import steady_state, transfer_functions
 
 __all__ = [
+    "ProcessNoiseTrack",
     "RecordTuning",
     "describe_record_tuning",
     "smooth_record",
@@ -74,9 +77,62 @@ _FALLBACK_RATIO = 0.7  # rho for records too short to estimate it (the usual cho
 # seconds, is dominated by chance (3 s at 100 Hz chose 1.3 where 0.6 was right).
 MIN_RISK_S = 4.0
 BANDWIDTH_STEPS_PER_DECADE = 80  # the smoother's bandwidths along the record are rounded to these
+_LEVEL_STEP = math.log(10.0) / BANDWIDTH_STEPS_PER_DECADE
+RISK_WINDOWS = 4  # a long segment's rho is chosen on this many windows ...
+RISK_WINDOW_SAMPLES = 30_000  # ... of this many samples (30 s at 1 kHz)
 _RISK_SAMPLES = 20_000  # samples the risk is averaged over (a subsample of long records: memory)
 _OMEGA = np.geomspace(1e-6, math.pi, 400)  # rad per sample: the noise gains' quadrature points
 _TABLE_POINTS = 80  # log-bandwidth grid of the noise-gain tables
+_CHUNK = 65_536  # samples converted to plain floats at a time in the bank's pass
+
+
+class _QSegment(NamedTuple):
+    """How one segment's intervals [first, stop) get their q: from their levels, or one constant."""
+
+    first: int
+    stop: int
+    variance: float
+    dt_s: float
+    order: int
+    constant_q: float | None  # a fixed bandwidth: process_noise_density's q, not a level's
+
+
+@dataclass(frozen=True)
+class ProcessNoiseTrack:
+    """q per interval of a record, held compactly: a bandwidth level per interval (int16: log f =
+    level x ln(10) / :data:`BANDWIDTH_STEPS_PER_DECADE`) and per segment how a level becomes q (2
+    bytes an interval where the q themselves take 8). Callable as the smoother's
+    :data:`~.smoother.QSource`: ``track(start, stop)`` is the q of intervals [start, stop)."""
+
+    levels: NDArray[np.int16]
+    segments: tuple[_QSegment, ...]
+
+    def __call__(self, start: int, stop: int) -> NDArray[np.float64]:
+        out = np.zeros(max(0, stop - start))
+        for segment in self.segments:
+            lo, hi = max(segment.first, start), min(segment.stop, stop)
+            if lo >= hi:
+                continue
+            if segment.constant_q is not None:
+                out[lo - start : hi - start] = segment.constant_q
+            else:
+                out[lo - start : hi - start] = _q_of_levels(
+                    self.levels[lo:hi], segment.variance, segment.dt_s, segment.order
+                )
+        return out
+
+    @property
+    def size(self) -> int:
+        """Intervals (N - 1)."""
+        return int(self.levels.size)
+
+    def values(self) -> NDArray[np.float64]:
+        """Every interval's q (N - 1,)."""
+        return self(0, self.size)
+
+    def bandwidths_hz(self) -> NDArray[np.float64]:
+        """The bandwidth each interval's q stands for (N - 1,), Hz."""
+        return np.exp(self.levels.astype(np.float64) * _LEVEL_STEP)
 
 
 @dataclass(frozen=True)
@@ -86,28 +142,41 @@ class RecordTuning:
     Attributes:
         model: the smoother's model.
         noise_rad: the measurement noise used (rad).
-        rate_process_noise: q per interval (N - 1,) of the smoother giving angle and rate.
-        accel_process_noise: q per interval (N - 1,) of the smoother giving the acceleration.
-        rate_bandwidth_hz, accel_bandwidth_hz: the bandwidths those q stand for (N - 1,).
+        rate_process_noise: q per interval (N - 1 of them) of the smoother giving angle and rate.
+        accel_process_noise: q per interval of the smoother giving the acceleration.
         ratios: (rate rho, acceleration rho) per tuned segment.
-        likelihood_bandwidth_hz: the track f(t) per interval (N - 1,) (step 1).
+        likelihood_levels: the track f(t) per interval (step 1), as levels (see ProcessNoiseTrack).
     """
 
     model: str
     noise_rad: float
-    rate_process_noise: NDArray[np.float64]
-    accel_process_noise: NDArray[np.float64]
-    rate_bandwidth_hz: NDArray[np.float64]
-    accel_bandwidth_hz: NDArray[np.float64]
+    rate_process_noise: ProcessNoiseTrack
+    accel_process_noise: ProcessNoiseTrack
     ratios: tuple[tuple[float, float], ...]
-    likelihood_bandwidth_hz: NDArray[np.float64]
+    likelihood_levels: NDArray[np.int16]
+
+    @property
+    def rate_bandwidth_hz(self) -> NDArray[np.float64]:
+        """The rate smoother's bandwidth per interval (N - 1,), Hz."""
+        return self.rate_process_noise.bandwidths_hz()
+
+    @property
+    def accel_bandwidth_hz(self) -> NDArray[np.float64]:
+        """The acceleration smoother's bandwidth per interval (N - 1,), Hz."""
+        return self.accel_process_noise.bandwidths_hz()
+
+    @property
+    def likelihood_bandwidth_hz(self) -> NDArray[np.float64]:
+        """The likelihood track f(t) per interval (N - 1,), Hz."""
+        return np.exp(self.likelihood_levels.astype(np.float64) * _LEVEL_STEP)
 
     @property
     def median_bandwidth_hz(self) -> tuple[float, float]:
         """Median (rate, acceleration) bandwidth over the record (Hz): for a one-line summary."""
-        if self.rate_bandwidth_hz.size == 0:
+        if self.rate_process_noise.size == 0:
             return (math.nan, math.nan)
-        return float(np.median(self.rate_bandwidth_hz)), float(np.median(self.accel_bandwidth_hz))
+        rate = float(np.exp(np.median(self.rate_process_noise.levels) * _LEVEL_STEP))
+        return rate, float(np.exp(np.median(self.accel_process_noise.levels) * _LEVEL_STEP))
 
     def smoother_config(self, config: FilterConfig) -> FilterConfig:
         """``config`` with the chosen model and noise (the q come per interval from this tuning)."""
@@ -129,20 +198,27 @@ def _track(t_ns: NDArray[np.int64], y: NDArray[np.float64], settings: BankSettin
     r = noise**2 if noise is not None else max(estimate_noise_std(y[:start]), 1e-7) ** 2
     bank = BandwidthBank(settings, dt_s)
     bank.start(t_ns[:start].tolist(), y[:start].tolist(), r, estimate_noise=noise is None, prior_hz=START_BANDWIDTH_HZ)
-    alphas, lls, ends, noises = [], [], [], []
+    blocks = (y.size - start) // bank.block_samples + 2  # one row per block (grown if the blocks shrink)
+    alphas, lls = np.empty((blocks, bank.orders.size)), np.empty((blocks, bank.orders.size))
+    ends, noises = array("q"), array("d")
     count = bank.block_count
-    stamps, dts, angles = t_ns.tolist(), dt_ns.tolist(), y.tolist()
-    for k in range(start, y.size):
-        bank.step(stamps[k], dts[k - 1], angles[k])
-        if bank.block_count != count:
-            count = bank.block_count
-            alphas.append(bank.posterior)
-            lls.append(bank.block_log_likelihood)
-            ends.append(k)
-            noises.append(bank.noise_var)
+    for first in range(start, y.size, _CHUNK):  # plain floats a chunk at a time (a list of all: 32 B a value)
+        part = slice(first, min(first + _CHUNK, y.size))
+        stamps, dts, angles = t_ns[part].tolist(), dt_ns[first - 1 : part.stop - 1].tolist(), y[part].tolist()
+        for k, (stamp, dt, angle) in enumerate(zip(stamps, dts, angles, strict=True), start=first):
+            bank.step(stamp, dt, angle)
+            if bank.block_count != count:
+                count = bank.block_count
+                if len(ends) == alphas.shape[0]:
+                    alphas, lls = np.concatenate((alphas, alphas)), np.concatenate((lls, lls))
+                alphas[len(ends)] = bank.posterior
+                lls[len(ends)] = bank.block_log_likelihood
+                ends.append(k)
+                noises.append(bank.noise_var)
+    alphas, lls = alphas[: len(ends)], lls[: len(ends)]
     group = list(bank.orders[:: bank.per_order]).index(order)
     log_bw = np.log(bank.bandwidths_hz)
-    if not alphas:
+    if not ends:
         _, bw = bank.chosen
         return np.full(y.size, math.log(bw)), bank.noise_var
     transition = bank.transition
@@ -156,9 +232,10 @@ def _track(t_ns: NDArray[np.int64], y: NDArray[np.float64], settings: BankSettin
         like = np.exp(lls[b] - lls[b].max())
         beta = transition @ (beta * like)
         beta /= beta.sum()
-    block_dt = np.diff(np.concatenate(([t_ns[start - 1]], t_ns[np.array(ends)]))) * 1e-9
+    ends_array = np.frombuffer(ends, dtype=np.int64)
+    block_dt = np.diff(np.concatenate(([t_ns[start - 1]], t_ns[ends_array]))) * 1e-9
     track = _spread(track, block_dt)
-    per_sample = np.interp(np.arange(y.size), np.array(ends, dtype=float), track)
+    per_sample = np.interp(np.arange(y.size), ends_array.astype(float), track)
     variance = float(np.median(noises)) if noise is None else r
     return per_sample, variance
 
@@ -200,22 +277,34 @@ class _NoiseGains:
         return np.interp(log_bw, self.grid, per_grid)
 
 
-def _ramped(log_bw: NDArray[np.float64], ratio: float, t_ns: NDArray[np.int64]) -> NDArray[np.float64]:
-    """log(rho f(t)), with rho raised towards 1 near the end of the segment (module doc)."""
-    tail_s = (t_ns[-1] - t_ns) * 1e-9
+def _ramped(
+    log_bw: NDArray[np.float64], ratio: float, t_ns: NDArray[np.int64], end_ns: int | None = None
+) -> NDArray[np.float64]:
+    """log(rho f(t)), with rho raised towards 1 near the end of the segment (module doc), which
+    ends at ``end_ns`` (default: the last of ``t_ns``)."""
+    tail_s = ((t_ns[-1] if end_ns is None else end_ns) - t_ns) * 1e-9
     bw = np.exp(log_bw)
     lift = max(0.0, -math.log(ratio)) * np.exp(-tail_s * math.tau * bw / END_TIME_CONSTANTS)
     return log_bw + math.log(ratio) + lift
 
 
-def _q_of(log_bw: NDArray[np.float64], variance: float, dt_s: float, order: int) -> NDArray[np.float64]:
-    """q per interval (N - 1,) from the log-bandwidth at each interval's end sample, the bandwidth
-    rounded to :data:`BANDWIDTH_STEPS_PER_DECADE` steps: q is then constant over runs of intervals,
-    in which the smoother's covariance recursion stops at its fixed point (cost), while a step of
-    3 % in bandwidth moves the error by well under 1 % (its minimum is flat)."""
-    step = math.log(10.0) / BANDWIDTH_STEPS_PER_DECADE
-    cutoff = np.minimum(np.exp(np.round(log_bw[1:] / step) * step), 0.5 / dt_s)
+def _levels(log_bw: NDArray[np.float64]) -> NDArray[np.int16]:
+    """The bandwidth level of each interval (N - 1,) from the log-bandwidth at its end sample:
+    rounded to :data:`BANDWIDTH_STEPS_PER_DECADE` steps, so q is constant over runs of intervals, in
+    which the smoother's covariance recursion stops at its fixed point (cost), while a step of 3 %
+    in bandwidth moves the error by well under 1 % (its minimum is flat)."""
+    return np.round(log_bw[1:] / _LEVEL_STEP).astype(np.int16)
+
+
+def _q_of_levels(levels: NDArray[np.int16], variance: float, dt_s: float, order: int) -> NDArray[np.float64]:
+    """q per interval of bandwidth levels (capped at Nyquist): ``R dt (2 pi f)^(2n)``."""
+    cutoff = np.minimum(np.exp(levels.astype(np.float64) * _LEVEL_STEP), 0.5 / dt_s)
     return variance * dt_s * (math.tau * cutoff) ** (2 * order)
+
+
+def _q_of(log_bw: NDArray[np.float64], variance: float, dt_s: float, order: int) -> NDArray[np.float64]:
+    """q per interval (N - 1,) from the log-bandwidth at each interval's end sample (levels)."""
+    return _q_of_levels(_levels(log_bw), variance, dt_s, order)
 
 
 def tune_record(stamps_ns: ArrayLike, angles_rad: ArrayLike, config: FilterConfig) -> RecordTuning:
@@ -233,8 +322,8 @@ def tune_record(stamps_ns: ArrayLike, angles_rad: ArrayLike, config: FilterConfi
         block_s=OFFLINE_BLOCK_S,
     )
     intervals = max(y.size - 1, 0)
-    rate_q, accel_q = np.zeros(intervals), np.zeros(intervals)
-    rate_bw, accel_bw, track_bw = np.empty(intervals), np.empty(intervals), np.empty(intervals)
+    levels = [np.zeros(intervals, dtype=np.int16) for _ in range(3)]  # rate, accel, likelihood track
+    segments: tuple[list[_QSegment], list[_QSegment]] = ([], [])
     ratios: list[tuple[float, float]] = []
     variances: list[float] = []
     for a, b in _segments(t, config.gap_s):
@@ -243,8 +332,11 @@ def tune_record(stamps_ns: ArrayLike, angles_rad: ArrayLike, config: FilterConfi
         if seg_y.size < 2 * START_SAMPLES or config.bandwidth_hz is not None:
             noise = config.noise_rad or (estimate_noise_std(seg_y) if seg_y.size >= 5 else 1e-3)
             bw = config.bandwidth_hz or START_BANDWIDTH_HZ
-            rate_q[seg] = accel_q[seg] = process_noise_density(max(noise, 1e-7), dt_s, bw, order)
-            rate_bw[seg] = accel_bw[seg] = track_bw[seg] = bw
+            q = process_noise_density(max(noise, 1e-7), dt_s, bw, order)
+            for k in range(3):
+                levels[k][seg] = round(math.log(bw) / _LEVEL_STEP)
+            for k in range(2):
+                segments[k].append(_QSegment(seg.start, seg.stop, max(noise, 1e-7) ** 2, dt_s, order, q))
             variances.append(max(noise, 1e-7) ** 2)
             continue
         log_track, variance = _track(seg_t, seg_y, settings, order, config.noise_rad)
@@ -254,13 +346,25 @@ def tune_record(stamps_ns: ArrayLike, angles_rad: ArrayLike, config: FilterConfi
         )
         ratio = _choose(seg_t, seg_y, log_track, segment_config, order, variance, dt_s)
         ratios.append(ratio)
-        for k, (q_out, bw_out) in enumerate(((rate_q, rate_bw), (accel_q, accel_bw))):
-            log_bw = _ramped(log_track, ratio[k], seg_t)
-            q_out[seg] = _q_of(log_bw, variance, dt_s, order)
-            bw_out[seg] = np.exp(log_bw[1:])
-        track_bw[seg] = np.exp(log_track[1:])
+        for k in range(2):
+            levels[k][seg] = _levels(_ramped(log_track, ratio[k], seg_t))
+            segments[k].append(_QSegment(seg.start, seg.stop, variance, dt_s, order, None))
+        levels[2][seg] = _levels(log_track)
+        del log_track
     noise_rad = math.sqrt(float(np.median(variances))) if variances else math.nan
-    return RecordTuning(model, noise_rad, rate_q, accel_q, rate_bw, accel_bw, tuple(ratios), track_bw)
+    rate, accel = (ProcessNoiseTrack(levels[k], tuple(segments[k])) for k in range(2))
+    return RecordTuning(model, noise_rad, rate, accel, tuple(ratios), levels[2])
+
+
+def _risk_windows(count: int) -> list[slice]:
+    """Where the candidates are compared: the whole segment, or for one of more than
+    :data:`RISK_WINDOW_SAMPLES` samples, :data:`RISK_WINDOWS` windows of that many samples spread
+    evenly over it -- so that the tuning's time and memory stay bounded however long the record."""
+    if count <= RISK_WINDOW_SAMPLES * RISK_WINDOWS:
+        return [slice(0, count)]
+    size = RISK_WINDOW_SAMPLES
+    starts = np.linspace(0, count - size, RISK_WINDOWS).round().astype(int).tolist()
+    return [slice(a, a + size) for a in starts]
 
 
 def _choose(
@@ -278,14 +382,21 @@ def _choose(
         return (_FALLBACK_RATIO, _FALLBACK_RATIO)
     span = (log_track.min() + math.log(min(RATIOS)) - 0.2, log_track.max() + math.log(PILOT_FACTOR * max(RATIOS)) + 0.2)
     gains = _NoiseGains(order, dt_s, span, variance)
-    t_s = (t_ns - t_ns[0]) * 1e-9
-    inside = np.flatnonzero((t_s >= EDGE_S) & (t_s <= duration_s - EDGE_S))
-    inside = inside[:: max(1, inside.size // _RISK_SAMPLES)]  # the risk's average on a subsample
+    windows = _risk_windows(t_ns.size)
+    picks = []  # per window: its slice, and the risk's samples in it (window-relative)
+    for window in windows:
+        t_s = (t_ns[window] - t_ns[window][0]) * 1e-9
+        inner = np.flatnonzero((t_s >= EDGE_S) & (t_s <= t_s[-1] - EDGE_S))
+        picks.append((window, inner[:: max(1, inner.size * len(windows) // _RISK_SAMPLES)]))
+    inside = np.concatenate([window.start + inner for window, inner in picks])  # the risk's samples
 
     def run(ratio: float) -> NDArray[np.float64]:
         """Rate and acceleration (K, 2) of the smoother along rho f(t), at the risk's samples."""
-        q = _q_of(_ramped(log_track, ratio, t_ns), variance, dt_s, order)
-        return smooth_rts(t_ns, y, config, process_noise=q)[inside, 1:3]
+        parts = []
+        for w, inner in picks:
+            q = _q_of(_ramped(log_track[w], ratio, t_ns[w], int(t_ns[-1])), variance, dt_s, order)
+            parts.append(smooth_rts(t_ns[w], y[w], config, process_noise=q)[inner, 1:3])
+        return np.concatenate(parts)
 
     candidates = {ratio: run(ratio) for ratio in RATIOS}
     chosen = [1.0, 1.0]
