@@ -190,11 +190,27 @@ def _segments(t_ns: NDArray[np.int64], gap_s: float) -> list[tuple[int, int]]:
     return [(int(a), int(b)) for a, b in itertools.pairwise(bounds)]
 
 
+@dataclass(frozen=True)
+class _Track:
+    """The log-bandwidth track of a segment, held per block and read per sample by linear
+    interpolation (a per-sample copy of a long record would take 8 bytes a sample)."""
+
+    ends: NDArray[np.float64]  # the sample index each block ends at
+    values: NDArray[np.float64]  # log f per block
+
+    def at(self, index: NDArray[np.int64] | slice) -> NDArray[np.float64]:
+        """log f at samples ``index`` (an index array, or a slice with start and stop)."""
+        if isinstance(index, slice):
+            index = np.arange(index.start, index.stop)
+        if self.ends.size == 0:
+            return np.full(np.shape(index), self.values[0])
+        return np.interp(index, self.ends, self.values)
+
+
 def _track(t_ns: NDArray[np.int64], y: NDArray[np.float64], settings: BankSettings, order: int, noise: float | None):
-    """(per-sample log-bandwidth track, noise variance) of one segment (module doc, step 1)."""
-    dt_ns = np.diff(t_ns)
+    """(log-bandwidth track, noise variance) of one segment (module doc, step 1)."""
     start = max(START_SAMPLES, int(np.searchsorted(t_ns, t_ns[0] + round(START_S * 1e9))) + 1)
-    dt_s = float(np.median(dt_ns)) * 1e-9
+    dt_s = float(np.median(np.diff(t_ns))) * 1e-9
     r = noise**2 if noise is not None else max(estimate_noise_std(y[:start]), 1e-7) ** 2
     bank = BandwidthBank(settings, dt_s)
     bank.start(t_ns[:start].tolist(), y[:start].tolist(), r, estimate_noise=noise is None, prior_hz=START_BANDWIDTH_HZ)
@@ -204,7 +220,8 @@ def _track(t_ns: NDArray[np.int64], y: NDArray[np.float64], settings: BankSettin
     count = bank.block_count
     for first in range(start, y.size, _CHUNK):  # plain floats a chunk at a time (a list of all: 32 B a value)
         part = slice(first, min(first + _CHUNK, y.size))
-        stamps, dts, angles = t_ns[part].tolist(), dt_ns[first - 1 : part.stop - 1].tolist(), y[part].tolist()
+        stamps, angles = t_ns[part].tolist(), y[part].tolist()
+        dts = np.diff(t_ns[first - 1 : part.stop]).tolist()
         for k, (stamp, dt, angle) in enumerate(zip(stamps, dts, angles, strict=True), start=first):
             bank.step(stamp, dt, angle)
             if bank.block_count != count:
@@ -220,7 +237,7 @@ def _track(t_ns: NDArray[np.int64], y: NDArray[np.float64], settings: BankSettin
     log_bw = np.log(bank.bandwidths_hz)
     if not ends:
         _, bw = bank.chosen
-        return np.full(y.size, math.log(bw)), bank.noise_var
+        return _Track(np.empty(0), np.array([math.log(bw)])), bank.noise_var
     transition = bank.transition
     beta = np.ones(bank.orders.size)
     track = np.empty(len(alphas))
@@ -235,9 +252,8 @@ def _track(t_ns: NDArray[np.int64], y: NDArray[np.float64], settings: BankSettin
     ends_array = np.frombuffer(ends, dtype=np.int64)
     block_dt = np.diff(np.concatenate(([t_ns[start - 1]], t_ns[ends_array]))) * 1e-9
     track = _spread(track, block_dt)
-    per_sample = np.interp(np.arange(y.size), ends_array.astype(float), track)
     variance = float(np.median(noises)) if noise is None else r
-    return per_sample, variance
+    return _Track(ends_array.astype(np.float64), track), variance
 
 
 def _spread(track: NDArray[np.float64], dt_s: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -346,11 +362,15 @@ def tune_record(stamps_ns: ArrayLike, angles_rad: ArrayLike, config: FilterConfi
         )
         ratio = _choose(seg_t, seg_y, log_track, segment_config, order, variance, dt_s)
         ratios.append(ratio)
+        for first in range(0, seg_y.size - 1, _CHUNK):  # the levels of intervals [first, stop)
+            stop = min(first + _CHUNK, seg_y.size - 1)
+            ends = slice(first, stop + 1)  # each interval's level is its end sample's bandwidth
+            log_f = log_track.at(ends)
+            for k in range(2):
+                levels[k][a + first : a + stop] = _levels(_ramped(log_f, ratio[k], seg_t[ends], int(seg_t[-1])))
+            levels[2][a + first : a + stop] = _levels(log_f)
         for k in range(2):
-            levels[k][seg] = _levels(_ramped(log_track, ratio[k], seg_t))
             segments[k].append(_QSegment(seg.start, seg.stop, variance, dt_s, order, None))
-        levels[2][seg] = _levels(log_track)
-        del log_track
     noise_rad = math.sqrt(float(np.median(variances))) if variances else math.nan
     rate, accel = (ProcessNoiseTrack(levels[k], tuple(segments[k])) for k in range(2))
     return RecordTuning(model, noise_rad, rate, accel, tuple(ratios), levels[2])
@@ -370,7 +390,7 @@ def _risk_windows(count: int) -> list[slice]:
 def _choose(
     t_ns: NDArray[np.int64],
     y: NDArray[np.float64],
-    log_track: NDArray[np.float64],
+    log_track: _Track,
     config: FilterConfig,
     order: int,
     variance: float,
@@ -380,7 +400,8 @@ def _choose(
     duration_s = (t_ns[-1] - t_ns[0]) * 1e-9
     if duration_s < MIN_RISK_S:
         return (_FALLBACK_RATIO, _FALLBACK_RATIO)
-    span = (log_track.min() + math.log(min(RATIOS)) - 0.2, log_track.max() + math.log(PILOT_FACTOR * max(RATIOS)) + 0.2)
+    low, high = float(log_track.values.min()), float(log_track.values.max())
+    span = (low + math.log(min(RATIOS)) - 0.2, high + math.log(PILOT_FACTOR * max(RATIOS)) + 0.2)
     gains = _NoiseGains(order, dt_s, span, variance)
     windows = _risk_windows(t_ns.size)
     picks = []  # per window: its slice, and the risk's samples in it (window-relative)
@@ -394,10 +415,11 @@ def _choose(
         """Rate and acceleration (K, 2) of the smoother along rho f(t), at the risk's samples."""
         parts = []
         for w, inner in picks:
-            q = _q_of(_ramped(log_track[w], ratio, t_ns[w], int(t_ns[-1])), variance, dt_s, order)
+            q = _q_of(_ramped(log_track.at(w), ratio, t_ns[w], int(t_ns[-1])), variance, dt_s, order)
             parts.append(smooth_rts(t_ns[w], y[w], config, process_noise=q)[inner, 1:3])
         return np.concatenate(parts)
 
+    track_inside = log_track.at(inside)
     candidates = {ratio: run(ratio) for ratio in RATIOS}
     chosen = [1.0, 1.0]
     for _ in range(PILOT_ROUNDS):
@@ -406,7 +428,7 @@ def _choose(
         for k in (1, 2):
             risks = []
             for ratio, x in candidates.items():
-                correction = gains.correction(log_track[inside] + math.log(ratio), math.log(pilot_ratio / ratio), k)
+                correction = gains.correction(track_inside + math.log(ratio), math.log(pilot_ratio / ratio), k)
                 risks.append(float(np.mean((x[:, k - 1] - pilot[:, k - 1]) ** 2 + correction)))
             chosen[k - 1] = RATIOS[int(np.argmin(risks))]
     return chosen[0], chosen[1]
