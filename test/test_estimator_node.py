@@ -424,7 +424,10 @@ def test_sigint_finishes_first_every_input_taken_is_out_and_counted(probe: Probe
     last /diagnostics (published on the way out) accounts for every one."""
     sc = scenario(rate_hz=1000.0, duration_s=0.5)
     traj = trajectory(sc, CONFIG.geometry.left_arm_offset_m)
-    params = {"publish_markers": False, "diagnostics_period_s": 1.0, **reliable_inputs()}
+    # Pairing queues as deep as the feed: fed this fast, one input's delivery can run some ms ahead
+    # of the other's on a loaded machine, more than the default 20 messages pair (a "late" pair);
+    # what this test is about is the shutdown, not the pairing window.
+    params = {"publish_markers": False, "diagnostics_period_s": 1.0, "sync.queue_size": 1000, **reliable_inputs()}
     with start_node(NODE, ros_args(params), tmp_path / "node.log") as process:
         feed = Feed(probe, tmp_path)
         feed.samples(traj.stamps_ns, traj.measured, 4000.0)  # faster than it runs: a backlog at the end
