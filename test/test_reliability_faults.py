@@ -39,7 +39,7 @@ from kinematic_estimator.offline.synth import Scenario, tactile_topics, write_ba
 from msg_tools.processes import stop_process
 from msg_tools.replay_node import NODE_NAME as REPLAY_NODE
 from msg_tools.replay_node import PAUSE_SERVICE, RESUME_SERVICE
-from ros_harness import ROOT, Probe, node_env, ros_args, start_node
+from ros_harness import ROOT, Probe, node_env, reliable_inputs, ros_args, start_node
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow, pytest.mark.usefixtures("ros_context")]
 
@@ -90,7 +90,9 @@ def replay_args(bag: Path, **params: object) -> list[str]:
 
 
 def estimator_args(**params: object) -> list[str]:
-    return ros_args({"use_sim_time": True, "diagnostics_period_s": 0.2, **params})
+    """The estimator on sim time, its inputs on a reliable keep-all channel: these tests count every
+    message through restarts and jumps, which a best-effort input may drop on a loaded machine."""
+    return ros_args({"use_sim_time": True, "diagnostics_period_s": 0.2, **reliable_inputs(), **params})
 
 
 def test_estimator_started_after_a_looping_replay_resets_at_every_jump(probe: Probe, tmp_path: Path) -> None:
