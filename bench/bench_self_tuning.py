@@ -31,7 +31,7 @@ from bench.bench_differentiation import FAMILIES, SKIP_S, TAIL_S, family
 from bench.common import print_table
 from bench.motions import MOTIONS, sample
 from kinematic_estimator.core.config import default_values, estimator_config
-from kinematic_estimator.core.differentiation import MODELS, AngleFilter, FilterConfig, make_angle_filter
+from kinematic_estimator.core.differentiation import MODELS, FilterConfig, make_angle_filter
 
 __all__ = ["HEADER", "costs", "main", "print_costs", "print_results", "run"]
 
@@ -95,7 +95,7 @@ def print_results(rows: Sequence[tuple[str, ...]], command: str) -> None:
 
 def _cpu_per_sample(config: FilterConfig, stamps: list[int], angles: list[float]) -> float:
     """CPU seconds per update + state_at (the newest sample, or fixed_lag_s behind it)."""
-    angle_filter = make_angle_filter(config) if config.self_tuning else AngleFilter(config)
+    angle_filter = make_angle_filter(config)  # the fixed AngleFilter for a fixed config
     lag_ns = round(config.fixed_lag_s * 1e9)
     start = time.process_time()
     for stamp, angle in zip(stamps, angles, strict=True):

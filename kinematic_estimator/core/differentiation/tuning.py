@@ -325,8 +325,9 @@ def _q_of(log_bw: NDArray[np.float64], variance: float, dt_s: float, order: int)
 
 def tune_record(stamps_ns: ArrayLike, angles_rad: ArrayLike, config: FilterConfig) -> RecordTuning:
     """Choose the offline smoother's model, noise and process noise per interval for one channel
-    (module doc). Memory: the bank's block posteriors (members x samples / 20 ms) and the
-    candidates' rates and accelerations at every ``_RISK_STRIDE``-th sample."""
+    (module doc). Memory: the bank's block posteriors (members x samples / 20 ms), 2-byte levels
+    per interval, and the candidates' smoothers on at most :data:`RISK_WINDOWS` windows of
+    :data:`RISK_WINDOW_SAMPLES` samples."""
     t, y, _ = validated_series(stamps_ns, angles_rad, None)
     order = ORDERS[config.model] if config.model != AUTO else ORDERS["constant_jerk"]
     model = next(m for m, n in ORDERS.items() if n == order)
